@@ -40,7 +40,8 @@ use hotcell_sim::{
 pub use crate::config::BackendKind;
 use crate::config::{
     ArmBackend, CameraBackend, CellConfig, CobotBackend, ConfigError, ConfigErrorKind,
-    ForceBackend, MeasuresConfig, MountConfig, PanTiltBackend, ProjectorBackend, ValueError,
+    ForceBackend, MeasuresConfig, MountConfig, OperatorInputBackend, PanTiltBackend,
+    ProjectorBackend, ValueError,
 };
 
 /// One device of the inventory.
@@ -71,6 +72,8 @@ pub struct Inventory {
     pub wheels: Vec<DeviceEntry>,
     /// The cobot's power cylinders (zero or one).
     pub cylinders: Vec<DeviceEntry>,
+    /// The operator input (master) devices.
+    pub operator_inputs: Vec<DeviceEntry>,
 }
 
 impl Inventory {
@@ -100,6 +103,7 @@ impl Inventory {
             DeviceClass::ForceSensor => &mut self.force_sensors,
             DeviceClass::SteeredWheel => &mut self.wheels,
             DeviceClass::PowerCylinder => &mut self.cylinders,
+            DeviceClass::OperatorInput => &mut self.operator_inputs,
             _ => return None,
         })
     }
@@ -116,14 +120,16 @@ impl Inventory {
             DeviceClass::ForceSensor => &self.force_sensors,
             DeviceClass::SteeredWheel => &self.wheels,
             DeviceClass::PowerCylinder => &self.cylinders,
+            DeviceClass::OperatorInput => &self.operator_inputs,
             _ => &[],
         }
     }
 
     /// Every device with its class: arms, servos, pan/tilt units,
-    /// projectors, cameras, force sensors, wheels, cylinders.
+    /// projectors, cameras, force sensors, wheels, cylinders, operator
+    /// inputs.
     pub fn iter(&self) -> impl Iterator<Item = (DeviceClass, &DeviceEntry)> + '_ {
-        const CLASSES: [DeviceClass; 8] = [
+        const CLASSES: [DeviceClass; 9] = [
             DeviceClass::Arm,
             DeviceClass::Servo,
             DeviceClass::PanTilt,
@@ -132,6 +138,7 @@ impl Inventory {
             DeviceClass::ForceSensor,
             DeviceClass::SteeredWheel,
             DeviceClass::PowerCylinder,
+            DeviceClass::OperatorInput,
         ];
         CLASSES
             .into_iter()
@@ -221,6 +228,7 @@ impl SimCellHandle {
             DeviceClass::ForceSensor => s.force_sensor(name)?.health(),
             DeviceClass::SteeredWheel => s.wheel(name)?.health(),
             DeviceClass::PowerCylinder => s.cylinder(name)?.health(),
+            DeviceClass::OperatorInput => s.operator_input(name)?.health(),
             _ => {
                 return Err(SimError::NoSuchDevice {
                     class: "device",
@@ -405,6 +413,13 @@ pub fn build_sim(config: &CellConfig) -> Result<SimCellHandle, ConfigError> {
             steering_limits: c.steering_limits().map_err(loc)?,
             cylinder_limits: c.cylinder_limits().map_err(loc)?,
         });
+    }
+    for o in &config.operator_input {
+        let o = o.get_ref();
+        let OperatorInputBackend::Sim(params) = *o.backend.get_ref() else {
+            return Err(real_backend(config, &o.name));
+        };
+        b = b.operator_input(o.name(), params);
     }
     for f in &config.fault {
         let f = f.get_ref();

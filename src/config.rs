@@ -28,7 +28,9 @@
 //! | `[cobot]` | the cobotic hand controller: platform `geometry`, six `wheels`, the power `cylinder` |
 //! | `[[scene]]` | simulated geometry: planes, boxes, cylinders, spheres |
 //! | `[operator]` | the simulated operator |
+//! | `[inspection]` | the structured-light scan that finds the work piece: `sensor`, `radius`, `depth`, `pan`, `tilt` ranges, `overlap` |
 //! | `[[fault]]` | faults to inject into simulated devices |
+//! | `[[operator_input]]` | a master input device (the operator's `[v_m; Ω_m]`): `kind = "sim"` (the simulated operator's hand) or `kind = "evdev"` (a SpaceMouse or joystick through Linux evdev) |
 //!
 //! Every device has a `name` unique in the whole cell (arm joints, cobot
 //! wheels and the cylinder included) and a `backend` table chosen by its
@@ -113,7 +115,7 @@ use hotcell_hal::monitor::StaleDetector;
 use hotcell_kinematics::chain::JointKind;
 use hotcell_sim::{
     OperatorParams, SawParams, SimCameraParams, SimCobotParams, SimForceParams, SimJointParams,
-    SimPanTiltParams,
+    SimOperatorInputParams, SimPanTiltParams,
 };
 use nalgebra::{Isometry3, Translation3, UnitQuaternion};
 use serde::Deserialize;
@@ -197,8 +199,13 @@ pub struct CellConfig {
     pub scene: Vec<Spanned<ScenePrimitiveConfig>>,
     /// `[operator]`: the simulated operator (defaults when absent).
     pub operator: Option<Spanned<OperatorParams>>,
+    /// `[inspection]`: where the structured-light scan searches for the
+    /// work piece (defaults when absent).
+    pub inspection: Option<Spanned<InspectionSection>>,
     /// `[[fault]]`: faults to inject into simulated devices.
     pub fault: Vec<Spanned<FaultConfig>>,
+    /// `[[operator_input]]`: the master input devices.
+    pub operator_input: Vec<Spanned<OperatorInputConfig>>,
     source: Source,
 }
 
@@ -226,7 +233,11 @@ struct Document {
     #[serde(default)]
     operator: Option<Spanned<OperatorParams>>,
     #[serde(default)]
+    inspection: Option<Spanned<InspectionSection>>,
+    #[serde(default)]
     fault: Vec<Spanned<FaultConfig>>,
+    #[serde(default)]
+    operator_input: Vec<Spanned<OperatorInputConfig>>,
 }
 
 impl Document {
@@ -241,7 +252,9 @@ impl Document {
             cobot: self.cobot,
             scene: self.scene,
             operator: self.operator,
+            inspection: self.inspection,
             fault: self.fault,
+            operator_input: self.operator_input,
             source,
         }
     }
@@ -297,7 +310,7 @@ impl CellConfig {
 
     /// Every device, in build order: each arm followed by its joint drives,
     /// then pan/tilt units, projectors, cameras, force sensors, the cobot's
-    /// wheels and its power cylinder.
+    /// wheels and its power cylinder, the operator input devices.
     #[must_use]
     pub fn devices(&self) -> Vec<DeviceDecl<'_>> {
         let mut out = Vec::new();
@@ -359,6 +372,14 @@ impl CellConfig {
                     .map(|w| decl(w, DeviceClass::SteeredWheel, b)),
             );
             out.push(decl(&c.cylinder, DeviceClass::PowerCylinder, b));
+        }
+        for o in &self.operator_input {
+            let o = o.get_ref();
+            out.push(decl(
+                &o.name,
+                DeviceClass::OperatorInput,
+                o.backend.get_ref().kind(),
+            ));
         }
         out
     }
@@ -449,6 +470,9 @@ pub enum BackendKind {
     /// CANopen nodes: CiA 402 drives ([`hotcell_drivers::cia402`]), CiA 401
     /// I/O nodes ([`hotcell_drivers::cia401`]).
     Canopen,
+    /// A Linux evdev input device: a SpaceMouse or a joystick
+    /// ([`hotcell_drivers::evdev::EvdevInput`]).
+    Evdev,
 }
 
 impl BackendKind {
@@ -463,6 +487,7 @@ impl BackendKind {
             Self::V4l2 => "v4l2",
             Self::File => "file",
             Self::Canopen => "canopen",
+            Self::Evdev => "evdev",
         }
     }
 
@@ -1339,4 +1364,215 @@ pub struct FaultConfig {
     /// `device-fault`: the device's fault code (e.g. CiA 402 `0x2310`).
     #[serde(default)]
     pub code: Option<Spanned<u32>>,
+}
+
+/// `[[operator_input]]`: a master input device, the source of the
+/// operator's command `[v_m; Ω_m]` for the teleoperation schema.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OperatorInputConfig {
+    /// The device's name.
+    pub name: Spanned<String>,
+    /// The device's backend.
+    pub backend: Spanned<OperatorInputBackend>,
+}
+
+impl OperatorInputConfig {
+    /// The device's name.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        self.name.get_ref()
+    }
+}
+
+/// An operator input device's backend, chosen by `kind`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+#[non_exhaustive]
+pub enum OperatorInputBackend {
+    /// `kind = "sim"`: the simulated operator's hand on a 6-DOF device,
+    /// with [`SimOperatorInputParams`] (`rate`, `linear_full_scale`,
+    /// `angular_full_scale`, `deadband`).
+    Sim(SimOperatorInputParams),
+    /// `kind = "evdev"`: a SpaceMouse or joystick through Linux evdev
+    /// ([`EvdevInputBackend`]).
+    Evdev(EvdevInputBackend),
+}
+
+impl OperatorInputBackend {
+    /// Which backend this is.
+    #[must_use]
+    pub const fn kind(&self) -> BackendKind {
+        match self {
+            Self::Sim(_) => BackendKind::Sim,
+            Self::Evdev(_) => BackendKind::Evdev,
+        }
+    }
+}
+
+/// The axis layout an evdev device starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum EvdevDeviceMap {
+    /// A 3Dconnexion SpaceMouse: X…RZ feed vx…wz
+    /// ([`hotcell_drivers::evdev::map::AxisMap::spacemouse`]); buttons
+    /// `BTN_0`, `BTN_1`.
+    #[default]
+    Spacemouse,
+    /// A three-axis joystick: X → vx, Y → vy, twist → wz
+    /// ([`hotcell_drivers::evdev::map::AxisMap::joystick`]); buttons
+    /// `BTN_TRIGGER`, `BTN_THUMB`.
+    Joystick,
+}
+
+/// `kind = "evdev"`: an operator input device on a Linux evdev node
+/// ([`hotcell_drivers::evdev::EvdevConfig`]). Every field is optional;
+/// [`OperatorInputConfig::evdev_config`] checks them.
+///
+/// ```toml
+/// backend = { kind = "evdev", path = "/dev/hotcell/spacemouse", device = "spacemouse",
+///             deadband = 0.05, scale = 1.0, axes = { wz = { code = 5, invert = false } } }
+/// ```
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvdevInputBackend {
+    /// The evdev node (`/dev/input/eventN`) or its udev link (default
+    /// `/dev/hotcell/spacemouse`, the link `udev/99-hotcell.rules` makes).
+    #[serde(default)]
+    pub path: Option<String>,
+    /// The axis layout: `"spacemouse"` (default) or `"joystick"`.
+    #[serde(default)]
+    pub device: EvdevDeviceMap,
+    /// Deadband of every mapped axis, fraction of full deflection in
+    /// `[0, 1)` (default 0.05).
+    #[serde(default)]
+    pub deadband: Option<f64>,
+    /// Gain of every mapped axis after the deadband, `> 0` (default 1).
+    #[serde(default)]
+    pub scale: Option<f64>,
+    /// Per-component bindings replacing the layout's (`vx`, `vy`, `vz`,
+    /// `wx`, `wy`, `wz`).
+    #[serde(default)]
+    pub axes: std::collections::BTreeMap<String, EvdevAxisConfig>,
+    /// Components always 0 (not mapped).
+    #[serde(default)]
+    pub unmapped: Vec<String>,
+    /// Key codes of the buttons, in command-button order (at most 32;
+    /// default the layout's).
+    #[serde(default)]
+    pub buttons: Option<Vec<u16>>,
+    /// The raw value of full deflection on relative axes (default 350, a
+    /// SpaceMouse's).
+    #[serde(default)]
+    pub rel_full_scale: Option<f64>,
+    /// How long a relative axis keeps its last value without a report, s
+    /// (default 0.05).
+    #[serde(default)]
+    pub rel_hold: Option<f64>,
+    /// A deflected state older than this is stale, s (default 1; 0: only
+    /// report the age).
+    #[serde(default)]
+    pub max_age: Option<f64>,
+    /// After a disconnect, reopen at most this often, s (default 0.2).
+    #[serde(default)]
+    pub reopen_interval: Option<f64>,
+    /// Take the device for exclusive use (default true).
+    #[serde(default)]
+    pub grab: Option<bool>,
+}
+
+/// One component's evdev axis.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvdevAxisConfig {
+    /// The axis code (`ABS_*`/`REL_*`: X…RZ are 0…5).
+    pub code: u16,
+    /// Flip the sign (default false).
+    #[serde(default)]
+    pub invert: bool,
+    /// Deadband, `[0, 1)` (default the backend's).
+    #[serde(default)]
+    pub deadband: Option<f64>,
+    /// Gain, `> 0` (default the backend's).
+    #[serde(default)]
+    pub scale: Option<f64>,
+}
+
+/// `[inspection]`: the structured-light scan that finds the work piece
+/// (`hotcell_controllers::perception::scan`). Nothing of the piece's pose:
+/// only where to search and which radii to accept. Absent values keep the
+/// scanner's defaults.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct InspectionSection {
+    /// The sensor that scans (pan/tilt unit name without `-pt`, or the
+    /// unit's name); absent: each in turn, world-mounted first.
+    #[serde(default)]
+    pub sensor: Option<String>,
+    /// Radii accepted as the target, m: `[min, max]`.
+    #[serde(default)]
+    pub radius: Option<[f64; 2]>,
+    /// Depths searched (camera z), m: `[near, far]`.
+    #[serde(default)]
+    pub depth: Option<[f64; 2]>,
+    /// Pan range scanned, rad (within the unit's travel).
+    #[serde(default)]
+    pub pan: Option<[f64; 2]>,
+    /// Tilt range scanned, rad (within the unit's travel).
+    #[serde(default)]
+    pub tilt: Option<[f64; 2]>,
+    /// Overlap of neighbouring views, a fraction of the grid's field of
+    /// view in `[0, 0.9]`.
+    #[serde(default)]
+    pub overlap: Option<f64>,
+    /// How the teleautonomy cut's perceived pipe is located: `"scan"`
+    /// (inspection, the default) or `"aim"` (the sensor aimed at the
+    /// scene's nominal pipe pose).
+    #[serde(default)]
+    pub perceived_pipe: Option<PerceivedPipeLocate>,
+}
+
+/// `[inspection] perceived_pipe`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PerceivedPipeLocate {
+    /// Inspection: the pan/tilt scan.
+    Scan,
+    /// Aimed at the scene's nominal pipe pose.
+    Aim,
+}
+
+impl InspectionSection {
+    /// Checks the ranges: finite and ordered, radius and depth positive,
+    /// the overlap in `[0, 0.9]`.
+    ///
+    /// # Errors
+    /// A [`ValueError`] at `span` naming the value.
+    pub fn check(&self, span: core::ops::Range<usize>) -> Result<(), ValueError> {
+        let pair = |what: &str, v: Option<[f64; 2]>, positive: bool| match v {
+            Some([a, b])
+                if !(a.is_finite() && b.is_finite() && a < b && (!positive || a > 0.0)) =>
+            {
+                Err(ValueError::invalid(
+                    span.clone(),
+                    format!(
+                        "[inspection]: `{what}` must be finite and ordered{} (got [{a}, {b}])",
+                        if positive { ", and positive" } else { "" }
+                    ),
+                ))
+            }
+            _ => Ok(()),
+        };
+        pair("radius", self.radius, true)?;
+        pair("depth", self.depth, true)?;
+        pair("pan", self.pan, false)?;
+        pair("tilt", self.tilt, false)?;
+        match self.overlap {
+            Some(o) if !(0.0..=0.9).contains(&o) => Err(ValueError::invalid(
+                span,
+                format!("[inspection]: `overlap` must be in [0, 0.9] (got {o})"),
+            )),
+            _ => Ok(()),
+        }
+    }
 }

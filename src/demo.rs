@@ -1,7 +1,10 @@
 //! `hotcell demo`: the cell's experiments end to end on the simulated
 //! cell, on the injected clock (faster than real time), deterministic from
 //! the seed; writes `metrics.json` and `report.md` (with SVG figures)
-//! into the output directory.
+//! into the output directory, and `timing.json`: each phase's (and each
+//! cut run's) simulated and wall-clock time and their ratio, apart because
+//! wall time differs run to run while `metrics.json` is byte-identical for
+//! a seed (it holds the simulated seconds per phase, `simulated_s`).
 //!
 //! The demo is a list of **phases** ([`PHASES`]); each runs on its own
 //! freshly built cell (so adding a phase does not change another's
@@ -16,11 +19,16 @@
 //! entries of [`PHASES`] and fields of [`Metrics`].
 
 use core::fmt::Write as _;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use serde::Serialize;
 
+use hotcell_controllers::teleauto::{Hold, MoveStage, State, ToolStage};
+
 use crate::config::{self, CellConfig, ConfigError};
+use crate::teleauto::{CutRun, CutSample};
 use crate::telecollab::{
     ApproachParams, ApproachRun, ApproachSizes, ApproachSpec, ArmTeleopRun, CobotRig, SphereParams,
     SphereRun, TelecollabError, TeleopRig, approach, approach_from_pipe, arm_approach_from_pipe,
@@ -60,6 +68,9 @@ pub enum DemoError {
     /// The metrics did not serialise.
     #[error("serialising the metrics")]
     Json(#[from] serde_json::Error),
+    /// The recording (`--record`) failed.
+    #[error("recording")]
+    Record(#[source] hotcell_runtime::replay::TapeError),
 }
 
 impl DemoError {
@@ -70,6 +81,7 @@ impl DemoError {
             Self::Config(_) => hotcell_hal::ErrorKind::InvalidCommand,
             Self::Phase { source, .. } => source.kind(),
             Self::Io { .. } | Self::Json(_) => hotcell_hal::ErrorKind::Other,
+            Self::Record(e) => hotcell_hal::Error::kind(e),
         }
     }
 }
@@ -83,6 +95,9 @@ pub struct DemoOptions {
     pub seed: Option<u64>,
     /// The output directory (created).
     pub out: PathBuf,
+    /// Record the controllers' runs at the HAL boundary into this MCAP
+    /// file (`hotcell replay` checks it; [`crate::replay`]).
+    pub record: Option<PathBuf>,
 }
 
 impl Default for DemoOptions {
@@ -91,6 +106,7 @@ impl Default for DemoOptions {
             config: PathBuf::from(DEFAULT_CONFIG),
             seed: None,
             out: PathBuf::from(DEFAULT_OUT),
+            record: None,
         }
     }
 }
@@ -104,6 +120,9 @@ pub struct Metrics {
     pub seed: u64,
     /// The phases that ran, in order.
     pub phases: Vec<&'static str>,
+    /// Simulated time of each phase's cells, s (the wall time and the
+    /// real-time factor are in `timing.json`: they differ run to run).
+    pub simulated_s: BTreeMap<&'static str, f64>,
     /// The telecollaboration phase.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub telecollaboration: Option<TelecollabMetrics>,
@@ -267,6 +286,59 @@ pub struct ArmTeleopMetrics {
     pub free_mode: ArmTeleopFigures,
 }
 
+/// `timing.json`'s entry for a phase (or one run of a phase,
+/// `phase.run`): simulated against wall-clock time.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct PhaseTiming {
+    /// The phase, or `phase.run`.
+    pub name: String,
+    /// Simulated time, s.
+    pub simulated_s: f64,
+    /// Wall-clock time, s ([`Instant`]).
+    pub wall_s: f64,
+    /// `simulated_s / wall_s`: how many times faster than real time.
+    pub real_time_factor: f64,
+}
+
+impl PhaseTiming {
+    fn new(name: impl Into<String>, simulated_s: f64, started: Instant) -> Self {
+        let wall_s = started.elapsed().as_secs_f64();
+        Self {
+            name: name.into(),
+            simulated_s,
+            wall_s,
+            real_time_factor: if wall_s > 0.0 {
+                simulated_s / wall_s
+            } else {
+                f64::INFINITY
+            },
+        }
+    }
+
+    /// One line for the terminal.
+    #[must_use]
+    pub fn line(&self) -> String {
+        format!(
+            "{}: simulated {:.2} s in {:.2} s wall time ({:.1}× real time)",
+            self.name, self.simulated_s, self.wall_s, self.real_time_factor
+        )
+    }
+}
+
+/// `timing.json`: wall-clock figures, kept out of `metrics.json` (which is
+/// byte-identical for a seed).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Timing {
+    /// The cell's name.
+    pub cell: String,
+    /// The simulator seed.
+    pub seed: u64,
+    /// Each phase, and the runs of phases that time them.
+    pub phases: Vec<PhaseTiming>,
+    /// The whole demo's phases.
+    pub total: PhaseTiming,
+}
+
 /// A report section: markdown and the SVG files it references.
 #[derive(Debug, Clone, PartialEq, Eq, Default)]
 pub struct Section {
@@ -287,6 +359,10 @@ pub struct DemoOutput {
     pub summary: Vec<String>,
     /// Simulated time of every phase's cells, s.
     pub simulated_seconds: f64,
+    /// Wall-clock timings of the phases and their runs.
+    pub timing: Vec<PhaseTiming>,
+    /// Where the phases record their controllers (`--record`).
+    pub record: Option<crate::replay::DemoRecord>,
 }
 
 /// A phase: its name and what it runs.
@@ -306,24 +382,43 @@ pub const PHASES: &[Phase] = &[
 /// # Errors
 /// [`DemoError::Phase`] naming the phase that failed.
 pub fn run_phases(config: &CellConfig) -> Result<DemoOutput, DemoError> {
+    run_phases_recorded(config, None)
+}
+
+/// [`run_phases`], recording the controllers into `record`.
+///
+/// # Errors
+/// As [`run_phases`].
+pub fn run_phases_recorded(
+    config: &CellConfig,
+    record: Option<crate::replay::DemoRecord>,
+) -> Result<DemoOutput, DemoError> {
     let mut out = DemoOutput {
+        record,
         metrics: Metrics {
             cell: config.name().to_owned(),
             seed: config.seed(),
             phases: Vec::new(),
+            simulated_s: BTreeMap::new(),
             telecollaboration: None,
             teleautonomy: None,
         },
         sections: Vec::new(),
         summary: Vec::new(),
         simulated_seconds: 0.0,
+        timing: Vec::new(),
     };
     for (name, phase) in PHASES {
+        let started = Instant::now();
+        let before = out.simulated_seconds;
         phase(config, &mut out).map_err(|source| DemoError::Phase {
             phase: name,
             source,
         })?;
+        let simulated = out.simulated_seconds - before;
         out.metrics.phases.push(name);
+        out.metrics.simulated_s.insert(name, simulated);
+        out.timing.push(PhaseTiming::new(*name, simulated, started));
     }
     Ok(out)
 }
@@ -335,12 +430,16 @@ pub struct DemoOutcome {
     pub metrics_path: PathBuf,
     /// `DIR/report.md`.
     pub report_path: PathBuf,
+    /// `DIR/timing.json`.
+    pub timing_path: PathBuf,
     /// The figures written beside the report.
     pub figure_paths: Vec<PathBuf>,
-    /// One line per phase.
+    /// One line per phase, then one per timed phase and run.
     pub summary: Vec<String>,
     /// Simulated time, s (every phase's cell).
     pub simulated_seconds: f64,
+    /// What `--record` wrote.
+    pub recording: Option<(PathBuf, hotcell_runtime::replay::TapeSummary)>,
 }
 
 fn write(path: &Path, text: &str) -> Result<(), DemoError> {
@@ -356,11 +455,21 @@ fn write(path: &Path, text: &str) -> Result<(), DemoError> {
 /// # Errors
 /// [`DemoError`]: a bad config, a failed phase, an unwritable directory.
 pub fn run(options: &DemoOptions) -> Result<DemoOutcome, DemoError> {
+    let started = Instant::now();
     let mut config = config::load(&options.config)?;
     if let Some(seed) = options.seed {
         config.cell.get_mut().seed = seed;
     }
-    let out = run_phases(&config)?;
+    let record = crate::replay::DemoRecord::start(options.record.as_deref(), &options.config)
+        .map_err(DemoError::Record)?;
+    let mut out = run_phases_recorded(&config, record)?;
+    let recording = match (&out.record, &options.record) {
+        (Some(r), Some(p)) => {
+            let s = r.tape.finish().map_err(|e| DemoError::Record(e.into()))?;
+            Some((p.clone(), s))
+        }
+        _ => None,
+    };
     std::fs::create_dir_all(&options.out).map_err(|source| DemoError::Io {
         path: options.out.clone(),
         source,
@@ -369,6 +478,23 @@ pub fn run(options: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     let mut json = serde_json::to_string_pretty(&out.metrics)?;
     json.push('\n');
     write(&metrics_path, &json)?;
+    let timing = Timing {
+        cell: out.metrics.cell.clone(),
+        seed: out.metrics.seed,
+        phases: out.timing.clone(),
+        total: PhaseTiming::new("demo", out.simulated_seconds, started),
+    };
+    let timing_path = options.out.join("timing.json");
+    let mut json = serde_json::to_string_pretty(&timing)?;
+    json.push('\n');
+    write(&timing_path, &json)?;
+    out.summary.extend(
+        timing
+            .phases
+            .iter()
+            .chain([&timing.total])
+            .map(|t| format!("timing: {}", t.line())),
+    );
     let mut md = format!(
         "# hotcell demo: {}\n\nSeed {}; config `{}`; phases: {}. Figures are SVG files beside \
          this report; the numbers are in `metrics.json`.\n\n",
@@ -392,9 +518,11 @@ pub fn run(options: &DemoOptions) -> Result<DemoOutcome, DemoError> {
     Ok(DemoOutcome {
         metrics_path,
         report_path,
+        timing_path,
         figure_paths,
         summary: out.summary,
         simulated_seconds: out.simulated_seconds,
+        recording,
     })
 }
 
@@ -412,22 +540,32 @@ const ARM_ANGLE_FROM_TOP: f64 = 0.8;
 fn telecollaboration(config: &CellConfig, out: &mut DemoOutput) -> Result<(), TelecollabError> {
     let sphere_params = SphereParams::default();
     let mut rig = CobotRig::new(config)?;
+    let run = "telecollaboration.sphere";
+    crate::replay::record_rig(out.record.as_ref(), &mut rig, run, config)?;
     let sphere = sphere_exploration(&mut rig, &sphere_params)?;
     out.simulated_seconds += rig.now();
     let sizes = ApproachSizes::default();
     let params = ApproachParams::default();
     let mut rig = CobotRig::new(config)?;
     let spec = approach_from_pipe(&rig, PIPE, ARM, &sizes)?;
+    let run = "telecollaboration.approach-guided";
+    crate::replay::record_rig(out.record.as_ref(), &mut rig, run, config)?;
     let guided = approach(&mut rig, &spec, &params, true)?;
     out.simulated_seconds += rig.now();
     let mut rig = CobotRig::new(config)?;
+    let run = "telecollaboration.approach-free";
+    crate::replay::record_rig(out.record.as_ref(), &mut rig, run, config)?;
     let free = approach(&mut rig, &spec, &params, false)?;
     out.simulated_seconds += rig.now();
     let mut trig = TeleopRig::new(config, ARM)?;
     let arm_spec = arm_approach_from_pipe(&mut trig, PIPE, &sizes, ARM_ANGLE_FROM_TOP)?;
+    let run = "telecollaboration.arm-teleop-guided";
+    crate::replay::record_teleop_rig(out.record.as_ref(), &mut trig, run, config)?;
     let arm_guided = arm_teleop_approach(&mut trig, &arm_spec, &params, true)?;
     out.simulated_seconds += trig.cobot().now();
     let mut trig = TeleopRig::new(config, ARM)?;
+    let run = "telecollaboration.arm-teleop-free";
+    crate::replay::record_teleop_rig(out.record.as_ref(), &mut trig, run, config)?;
     let arm_free = arm_teleop_approach(&mut trig, &arm_spec, &params, false)?;
     out.simulated_seconds += trig.cobot().now();
     let afx = &arm_spec.arm_fixture;
@@ -558,7 +696,11 @@ fn telecollaboration(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Te
 
 fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), TelecollabError> {
     use crate::teleauto::{CutFaults, CutParams, Driver, PerceivedPipe, run_cut};
-    let params = CutParams::default();
+    let rec = |run: &str| out.record.as_ref().map(|r| r.cut(run));
+    let params = CutParams {
+        record: rec("teleautonomy.manual"),
+        ..CutParams::default()
+    };
     // The pipe's pose unknown to the controller until perceived: measured
     // by structured light on each run's cell (the figures are against the
     // true path, so perception's error shows as offset).
@@ -566,8 +708,24 @@ fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Telecol
         config: config.clone(),
         sensor: None,
     };
+    let started = Instant::now();
     let manual = run_cut(config, Driver::Manual, &params, &source)?;
-    let auto = run_cut(config, Driver::Teleautonomy, &params, &source)?;
+    out.timing.push(PhaseTiming::new(
+        "teleautonomy.manual",
+        manual.simulated_seconds,
+        started,
+    ));
+    let auto_params = CutParams {
+        record: rec("teleautonomy.auto"),
+        ..params.clone()
+    };
+    let started = Instant::now();
+    let auto = run_cut(config, Driver::Teleautonomy, &auto_params, &source)?;
+    out.timing.push(PhaseTiming::new(
+        "teleautonomy.teleautonomy",
+        auto.simulated_seconds,
+        started,
+    ));
     let faulty_params = CutParams {
         faults: CutFaults {
             jam_at: Some(0.4),
@@ -575,9 +733,16 @@ fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Telecol
             dropout_at: Some(0.7),
             dropout_duration: 0.5,
         },
+        record: rec("teleautonomy.faults"),
         ..params.clone()
     };
+    let started = Instant::now();
     let faulty = run_cut(config, Driver::Teleautonomy, &faulty_params, &source)?;
+    out.timing.push(PhaseTiming::new(
+        "teleautonomy.teleautonomy_faults",
+        faulty.simulated_seconds,
+        started,
+    ));
     out.simulated_seconds +=
         manual.simulated_seconds + auto.simulated_seconds + faulty.simulated_seconds;
     let m = TeleautoMetrics {
@@ -638,7 +803,17 @@ fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Telecol
          The faults run: the arm's mechanism sticks for {:.1} s at 40 % of the cut (the drives latch \
          a following error; escape, then the cut resumes) and the wrist sensor returns NaN for {:.1} s \
          at 70 % (the arm is held still {:.2} s; the tool moved {:.3} mm while held).\n\n\
-         ![cut paths](teleauto_paths.svg)\n\n",
+         ![cut paths](teleauto_paths.svg)\n\n\
+         ### Behaviour activation and D&D state timelines\n\n\
+         For each run: which motor schemas contributed to the command tick by tick, the D&D \
+         state (move_to_goal and apply_tool coloured by stage) and when the arm was held \
+         (paused, sensor dropout, recovering the drives after a jam).\n\n\
+         ![teleautonomy timeline](teleauto_timeline.svg)\n\n\
+         With the jam and the dropout injected: escape after the jam, the drives recovered, the \
+         cut resumed; held still during the dropout.\n\n\
+         ![teleautonomy with faults timeline](teleauto_faults_timeline.svg)\n\n\
+         Manual teleoperation: the teleoperation schema alone, no state machine.\n\n\
+         ![manual timeline](manual_timeline.svg)\n\n",
         params.depth * 1e3,
         params.sweep.to_degrees(),
         params.start_angle.to_degrees(),
@@ -657,7 +832,27 @@ fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Telecol
     );
     out.sections.push(Section {
         markdown: md,
-        figures: vec![("teleauto_paths.svg".to_owned(), cut_svg(&manual, &auto))],
+        figures: vec![
+            ("teleauto_paths.svg".to_owned(), cut_svg(&manual, &auto)),
+            (
+                "teleauto_timeline.svg".to_owned(),
+                timeline_svg("Teleautonomy: the circumferential cut", &auto.samples),
+            ),
+            (
+                "teleauto_faults_timeline.svg".to_owned(),
+                timeline_svg(
+                    "Teleautonomy with a jam and a sensor dropout injected",
+                    &faulty.samples,
+                ),
+            ),
+            (
+                "manual_timeline.svg".to_owned(),
+                timeline_svg(
+                    "Manual teleoperation: the circumferential cut",
+                    &manual.samples,
+                ),
+            ),
+        ],
     });
     out.metrics.teleautonomy = Some(m);
     Ok(())
@@ -665,7 +860,7 @@ fn teleautonomy(config: &CellConfig, out: &mut DemoOutput) -> Result<(), Telecol
 
 /// The paper's Fig. 8: the two tool paths against the ideal arc in the
 /// cut plane, and their radial deviation (mm) against the cut's progress.
-fn cut_svg(manual: &crate::teleauto::CutRun, auto: &crate::teleauto::CutRun) -> String {
+fn cut_svg(manual: &CutRun, auto: &CutRun) -> String {
     let ideal = &auto.ideal;
     let c = *ideal.centre();
     let e1 = ideal.radial(0.0);
@@ -742,6 +937,195 @@ fn cut_svg(manual: &crate::teleauto::CutRun, auto: &crate::teleauto::CutRun) -> 
             ("#1f5fbf", "teleautonomy"),
         ],
     );
+    svg.push_str("</svg>\n");
+    svg
+}
+
+/// The motor schemas in [`crate::teleauto::CutSample::active`]'s bit
+/// order: lane id (the schema's name) and colour.
+const SCHEMA_LANES: [(&str, &str); 6] = [
+    ("teleoperation", "#7f4fbf"),
+    ("move_forward", "#1f5fbf"),
+    ("stay_on_path", "#2a9d3a"),
+    ("align_tool", "#d0742a"),
+    ("tool_offset", "#0f8f8f"),
+    ("escape", "#c0392b"),
+];
+
+/// The D&D state's lane (`state:…` id and label), its stage's name and
+/// colour.
+const fn state_lane(state: State) -> (&'static str, &'static str, &'static str, &'static str) {
+    match state {
+        State::Manual => ("state:manual", "manual", "manual", "#888888"),
+        State::Inspection => ("state:inspection", "inspection", "inspection", "#6a5acd"),
+        State::MoveToGoal(stage) => {
+            let (what, color) = match stage {
+                MoveStage::GrossMoveForward => ("gross_move_forward", "#9ecae1"),
+                MoveStage::MidRangeTracking => ("mid_range_tracking", "#4292c6"),
+                MoveStage::CloseRangeDocking => ("close_range_docking", "#08519c"),
+            };
+            ("state:move_to_goal", "move_to_goal", what, color)
+        }
+        State::ApplyTool(stage) => {
+            let (what, color) = match stage {
+                ToolStage::Plunge => ("plunge", "#a1d99b"),
+                ToolStage::Cut => ("cut", "#41ab5d"),
+                ToolStage::Retract => ("retract", "#006d2c"),
+            };
+            ("state:apply_tool", "apply_tool", what, color)
+        }
+        State::Escape => ("state:escape", "escape", "escape", "#c0392b"),
+        State::Done => ("state:done", "done", "done", "#444444"),
+        State::Aborted => ("state:aborted", "aborted", "aborted", "#000000"),
+    }
+}
+
+/// The hold lanes: id, label, which hold, colour.
+const HOLD_LANES: [(&str, &str, Hold, &str); 3] = [
+    ("hold:paused", "held: paused", Hold::Paused, "#e6a800"),
+    ("hold:dropout", "held: dropout", Hold::Dropout, "#d62728"),
+    (
+        "hold:recovering",
+        "held: recovering",
+        Hold::Recovering,
+        "#8c564b",
+    ),
+];
+
+/// Run-length spans of `key` over `samples` (`None`: off), each sample
+/// lasting until the next one, the last one control period; neighbours
+/// with the same `(what, colour)` merge.
+fn spans_of(
+    samples: &[CutSample],
+    key: impl Fn(&CutSample) -> Option<(&'static str, &'static str)>,
+) -> Vec<Span> {
+    let dt = crate::teleauto::DT.as_secs_f64();
+    let mut out: Vec<Span> = Vec::new();
+    for (k, s) in samples.iter().enumerate() {
+        let t1 = samples.get(k + 1).map_or(s.t + dt, |n| n.t);
+        let Some((what, color)) = key(s) else {
+            continue;
+        };
+        match out.last_mut() {
+            Some(last) if last.what == what && last.color == color && last.t1 == s.t => {
+                last.t1 = t1;
+            }
+            _ => out.push(Span {
+                t0: s.t,
+                t1,
+                color,
+                what,
+            }),
+        }
+    }
+    out
+}
+
+/// The lanes of a cut's timeline: one per motor schema (when it
+/// contributed), one per D&D state (coloured by stage; `manual` only when
+/// the run was manual), one per reason the arm was held.
+fn cut_lanes(samples: &[CutSample]) -> (Vec<Lane>, Vec<Lane>) {
+    let schemas = SCHEMA_LANES
+        .iter()
+        .enumerate()
+        .map(|(bit, &(id, color))| Lane {
+            id,
+            label: id,
+            spans: spans_of(samples, |s| {
+                (s.active & (1 << bit) != 0).then_some((id, color))
+            }),
+        })
+        .collect();
+    let mut states: Vec<Lane> = [
+        State::Manual,
+        State::Inspection,
+        State::MoveToGoal(MoveStage::GrossMoveForward),
+        State::ApplyTool(ToolStage::Plunge),
+        State::Escape,
+        State::Done,
+        State::Aborted,
+    ]
+    .into_iter()
+    .map(|st| {
+        let (id, label, _, _) = state_lane(st);
+        Lane {
+            id,
+            label,
+            spans: spans_of(samples, |s| {
+                let (lane, _, what, color) = state_lane(s.state);
+                (lane == id).then_some((what, color))
+            }),
+        }
+    })
+    .filter(|l| l.id != "state:manual" || !l.spans.is_empty())
+    .collect();
+    states.extend(HOLD_LANES.iter().map(|&(id, label, hold, color)| Lane {
+        id,
+        label,
+        spans: spans_of(samples, |s| (s.hold == hold).then_some((label, color))),
+    }));
+    (schemas, states)
+}
+
+/// The behaviour activation timeline (which motor schemas contributed,
+/// tick by tick) and the state timeline (the D&D state with its stages,
+/// and when the arm was held) of one cut, against time.
+fn timeline_svg(title: &str, samples: &[CutSample]) -> String {
+    const LANE: f64 = 20.0;
+    let (schemas, states) = cut_lanes(samples);
+    let dt = crate::teleauto::DT.as_secs_f64();
+    let t0 = samples.first().map_or(0.0, |s| s.t).min(0.0);
+    let t1 = samples.last().map_or(1.0, |s| s.t + dt).max(t0 + dt);
+    let top = Panel {
+        x0: 150.0,
+        y0: 50.0,
+        w: 800.0,
+        h: LANE * schemas.len() as f64,
+        xr: (t0, t1),
+        yr: (0.0, schemas.len() as f64),
+    };
+    let bottom = Panel {
+        y0: top.y0 + top.h + 70.0,
+        h: LANE * states.len() as f64,
+        yr: (0.0, states.len() as f64),
+        ..top
+    };
+    let legend_y = bottom.y0 + bottom.h + 50.0;
+    let mut svg = svg_open(1000, (legend_y + 50.0).ceil() as u32);
+    let _ = writeln!(
+        svg,
+        "<text x=\"500\" y=\"18\" font-size=\"14\" text-anchor=\"middle\">{title}</text>"
+    );
+    top.outline(
+        &mut svg,
+        "Behaviour activation: the motor schemas contributing to the command",
+        "time, s",
+        "",
+    );
+    top.time_ticks(&mut svg);
+    top.lanes(&mut svg, &schemas);
+    bottom.outline(
+        &mut svg,
+        "D&amp;D state (by stage) and holds",
+        "time, s",
+        "",
+    );
+    bottom.time_ticks(&mut svg);
+    bottom.lanes(&mut svg, &states);
+    let stages = [
+        State::MoveToGoal(MoveStage::GrossMoveForward),
+        State::MoveToGoal(MoveStage::MidRangeTracking),
+        State::MoveToGoal(MoveStage::CloseRangeDocking),
+        State::ApplyTool(ToolStage::Plunge),
+        State::ApplyTool(ToolStage::Cut),
+        State::ApplyTool(ToolStage::Retract),
+    ]
+    .map(|st| {
+        let (_, _, what, color) = state_lane(st);
+        (color, what)
+    });
+    legend(&mut svg, 160.0, legend_y, &stages[..3]);
+    legend(&mut svg, 420.0, legend_y, &stages[3..]);
     svg.push_str("</svg>\n");
     svg
 }
@@ -870,6 +1254,12 @@ impl Panel {
     }
 
     fn frame(&self, svg: &mut String, title: &str, xlabel: &str, ylabel: &str, ticks: usize) {
+        self.outline(svg, title, xlabel, ylabel);
+        self.ticks(svg, ticks);
+    }
+
+    /// The box, the title above it and the axis labels.
+    fn outline(&self, svg: &mut String, title: &str, xlabel: &str, ylabel: &str) {
         let _ = writeln!(
             svg,
             "<rect x=\"{:.1}\" y=\"{:.1}\" width=\"{:.1}\" height=\"{:.1}\" fill=\"none\" \
@@ -888,15 +1278,21 @@ impl Panel {
             self.x0 + self.w / 2.0,
             self.y0 + self.h + 30.0
         );
-        let _ = writeln!(
-            svg,
-            "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" text-anchor=\"middle\" \
-             transform=\"rotate(-90 {:.1} {:.1})\">{ylabel}</text>",
-            self.x0 - 42.0,
-            self.y0 + self.h / 2.0,
-            self.x0 - 42.0,
-            self.y0 + self.h / 2.0
-        );
+        if !ylabel.is_empty() {
+            let _ = writeln!(
+                svg,
+                "<text x=\"{:.1}\" y=\"{:.1}\" font-size=\"11\" text-anchor=\"middle\" \
+                 transform=\"rotate(-90 {:.1} {:.1})\">{ylabel}</text>",
+                self.x0 - 42.0,
+                self.y0 + self.h / 2.0,
+                self.x0 - 42.0,
+                self.y0 + self.h / 2.0
+            );
+        }
+    }
+
+    /// `ticks + 1` labels along each axis.
+    fn ticks(&self, svg: &mut String, ticks: usize) {
         for k in 0..=ticks {
             let f = k as f64 / ticks as f64;
             let x = self.xr.0 + f * (self.xr.1 - self.xr.0);
@@ -916,6 +1312,95 @@ impl Panel {
             );
         }
     }
+
+    /// Labels along x at round steps (1, 2 or 5 × 10ⁿ, about eight of
+    /// them) with faint grid lines: a time axis.
+    fn time_ticks(&self, svg: &mut String) {
+        let span = self.xr.1 - self.xr.0;
+        if !(span.is_finite() && span > 0.0) {
+            return;
+        }
+        let raw = span / 8.0;
+        let mag = 10f64.powf(raw.log10().floor());
+        let step = [1.0, 2.0, 5.0, 10.0]
+            .into_iter()
+            .map(|m| m * mag)
+            .find(|s| *s >= raw)
+            .unwrap_or(10.0 * mag);
+        let mut k = (self.xr.0 / step).ceil();
+        while k * step <= self.xr.1 + 1e-9 * span {
+            let x = k * step;
+            let (u, _) = self.px(x, self.yr.0);
+            let _ = writeln!(
+                svg,
+                "<line x1=\"{u:.1}\" y1=\"{:.1}\" x2=\"{u:.1}\" y2=\"{:.1}\" stroke=\"#ddd\"/>\
+                 <text x=\"{u:.1}\" y=\"{:.1}\" font-size=\"10\" text-anchor=\"middle\">{}</text>",
+                self.y0,
+                self.y0 + self.h,
+                self.y0 + self.h + 14.0,
+                tick_label(x)
+            );
+            k += 1.0;
+        }
+    }
+
+    /// Timeline lanes, the first at the top, one unit of y each (the
+    /// panel's `yr` is `(0, lanes.len())`): each lane a group
+    /// `<g data-lane="ID">` with its label left of the box and one
+    /// `<rect>` per span.
+    fn lanes(&self, svg: &mut String, lanes: &[Lane]) {
+        let n = lanes.len() as f64;
+        for (k, lane) in lanes.iter().enumerate() {
+            let top = n - k as f64 - 0.15;
+            let bottom = n - k as f64 - 0.85;
+            let (_, v0) = self.px(self.xr.0, top);
+            let (_, v1) = self.px(self.xr.0, bottom);
+            let _ = writeln!(
+                svg,
+                "<g data-lane=\"{}\"><text x=\"{:.1}\" y=\"{:.1}\" font-size=\"10\" \
+                 text-anchor=\"end\">{}</text>",
+                lane.id,
+                self.x0 - 6.0,
+                (v0 + v1) / 2.0 + 3.0,
+                lane.label
+            );
+            for sp in &lane.spans {
+                let (u0, _) = self.px(sp.t0, top);
+                let (u1, _) = self.px(sp.t1, top);
+                let _ = writeln!(
+                    svg,
+                    "<rect x=\"{u0:.1}\" y=\"{v0:.1}\" width=\"{:.1}\" height=\"{:.1}\" \
+                     fill=\"{}\"><title>{} {:.3}–{:.3} s</title></rect>",
+                    (u1 - u0).max(0.5),
+                    v1 - v0,
+                    sp.color,
+                    sp.what,
+                    sp.t0,
+                    sp.t1
+                );
+            }
+            svg.push_str("</g>\n");
+        }
+    }
+}
+
+/// One lane of a timeline.
+struct Lane {
+    /// The `data-lane` id.
+    id: &'static str,
+    /// The label left of the lane.
+    label: &'static str,
+    /// When it is on.
+    spans: Vec<Span>,
+}
+
+/// An interval `[t0, t1)` of a lane, s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Span {
+    t0: f64,
+    t1: f64,
+    color: &'static str,
+    what: &'static str,
 }
 
 fn tick_label(v: f64) -> String {
@@ -1147,4 +1632,88 @@ fn approach_svg(spec: &ApproachSpec, guided: &ApproachRun, free: &ApproachRun) -
     );
     svg.push_str("</svg>\n");
     svg
+}
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Isometry3;
+
+    use super::*;
+
+    fn sample(t: f64, state: State, hold: Hold, active: u8) -> CutSample {
+        CutSample {
+            t,
+            world_from_tool: Isometry3::identity(),
+            state,
+            hold,
+            active,
+            deviation: 0.0,
+            depth_error: 0.0,
+            orientation_error: 0.0,
+            progress: 0.0,
+            counted: false,
+        }
+    }
+
+    #[test]
+    fn lanes_are_run_lengths_of_the_samples() {
+        let cut = State::ApplyTool(ToolStage::Cut);
+        let samples: Vec<CutSample> = [
+            (0.0, cut, Hold::None, 0b0_0110),
+            (0.002, cut, Hold::None, 0b0_0110),
+            (0.004, State::Escape, Hold::Recovering, 0b10_0000),
+            (0.006, State::Escape, Hold::None, 0b10_0000),
+            (0.008, cut, Hold::Dropout, 0),
+        ]
+        .into_iter()
+        .map(|(t, s, h, a)| sample(t, s, h, a))
+        .collect();
+        let spans = |id: &str, lanes: &[Lane]| -> Vec<(f64, f64, &'static str)> {
+            lanes
+                .iter()
+                .find(|l| l.id == id)
+                .unwrap_or_else(|| panic!("no lane {id}"))
+                .spans
+                .iter()
+                .map(|s| (s.t0, s.t1, s.what))
+                .collect()
+        };
+        let (schemas, states) = cut_lanes(&samples);
+        let ids: Vec<&str> = schemas.iter().map(|l| l.id).collect();
+        assert_eq!(
+            ids,
+            [
+                "teleoperation",
+                "move_forward",
+                "stay_on_path",
+                "align_tool",
+                "tool_offset",
+                "escape"
+            ]
+        );
+        assert!(spans("teleoperation", &schemas).is_empty());
+        assert_eq!(
+            spans("move_forward", &schemas),
+            [(0.0, 0.004, "move_forward")]
+        );
+        assert_eq!(spans("escape", &schemas), [(0.004, 0.008, "escape")]);
+        assert_eq!(
+            spans("state:apply_tool", &states),
+            [(0.0, 0.004, "cut"), (0.008, 0.010, "cut")]
+        );
+        assert_eq!(spans("state:escape", &states), [(0.004, 0.008, "escape")]);
+        assert_eq!(
+            spans("hold:recovering", &states),
+            [(0.004, 0.006, "held: recovering")]
+        );
+        assert_eq!(
+            spans("hold:dropout", &states),
+            [(0.008, 0.010, "held: dropout")]
+        );
+        assert!(!states.iter().any(|l| l.id == "state:manual"));
+        let svg = timeline_svg("t", &samples);
+        assert_eq!(svg.matches("<g data-lane=").count(), 6 + 6 + 3);
+        let svg = timeline_svg("none", &[]);
+        assert!(svg.starts_with("<svg") && svg.ends_with("</svg>\n"));
+    }
 }

@@ -7,6 +7,7 @@ pub mod demo;
 pub mod ipc_arm;
 pub mod measure;
 pub mod probe;
+pub mod replay;
 pub mod selftest;
 pub mod teleauto;
 pub mod telecollab;

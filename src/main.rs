@@ -34,7 +34,12 @@
 //!   pipe along the virtual tunnel and cone, guided and in free mode).
 //!   Writes `DIR/metrics.json`, `DIR/report.md` and its SVG figures (DIR
 //!   defaults to `target/hotcell-demo`), prints a summary and the paths;
-//!   exits 0, 2 for a bad config, 1 when a phase fails.
+//!   exits 0, 2 for a bad config, 1 when a phase fails. `--record
+//!   FILE.mcap` records the controllers at the HAL boundary;
+//!   `hotcell replay FILE.mcap` rebuilds them from the recording (no
+//!   simulator), re-runs them against the recorded reads and compares
+//!   every command bit for bit (exit 0; 1 and the first divergence; 2 for
+//!   a file that does not read) (`replay.rs`).
 //!
 //! - `hotcell run CONFIG [--name CELL] [--heartbeat-deadline N]
 //!   [--rt-priority P] [--lock-memory] [--duration S] [--record FILE.mcap]
@@ -110,6 +115,8 @@ enum Command {
     Run(run::RunArgs),
     /// Print the running daemon's loop lateness and safety state.
     Status(run::StatusArgs),
+    /// Engage (or with --reset release) the operator console's E-stop of a running cell.
+    Estop(run::EStopArgs),
     /// One structured-light measurement of the pipe, in the robot base frame.
     Measure(measure::MeasureArgs),
     /// Run the demo phases on the simulated cell; write metrics.json and report.md.
@@ -123,6 +130,14 @@ enum Command {
         /// Output directory.
         #[arg(long, default_value = hotcell::demo::DEFAULT_OUT)]
         out: PathBuf,
+        /// Record the controllers at the HAL boundary into this MCAP file.
+        #[arg(long, value_name = "FILE.mcap")]
+        record: Option<PathBuf>,
+    },
+    /// Re-run the recorded controllers of `demo --record` and compare their commands bit for bit.
+    Replay {
+        /// The recording.
+        file: PathBuf,
     },
 }
 
@@ -189,7 +204,14 @@ fn main() -> ExitCode {
         Command::Camera(c) => camera_cli::run(c),
         Command::Run(a) => run::run(&a),
         Command::Status(a) => run::status(&a),
-        Command::Demo { config, seed, out } => demo(config, seed, out),
+        Command::Estop(a) => run::estop(&a),
+        Command::Demo {
+            config,
+            seed,
+            out,
+            record,
+        } => demo(config, seed, out, record),
+        Command::Replay { file } => replay(&file),
         Command::Measure(a) => measure::run(&a),
     };
     match result {
@@ -380,9 +402,19 @@ fn selftest(path: &Path) -> anyhow::Result<ExitCode> {
     })
 }
 
-fn demo(config: PathBuf, seed: Option<u64>, out: PathBuf) -> anyhow::Result<ExitCode> {
+fn demo(
+    config: PathBuf,
+    seed: Option<u64>,
+    out: PathBuf,
+    record: Option<PathBuf>,
+) -> anyhow::Result<ExitCode> {
     let started = std::time::Instant::now();
-    let options = hotcell::demo::DemoOptions { config, seed, out };
+    let options = hotcell::demo::DemoOptions {
+        config,
+        seed,
+        out,
+        record,
+    };
     let outcome = match hotcell::demo::run(&options) {
         Ok(o) => o,
         Err(hotcell::demo::DemoError::Config(e)) => return Ok(report_config_error(&e)),
@@ -399,11 +431,66 @@ fn demo(config: PathBuf, seed: Option<u64>, out: PathBuf) -> anyhow::Result<Exit
         started.elapsed().as_secs_f64()
     )?;
     writeln!(o, "metrics: {}", outcome.metrics_path.display())?;
+    writeln!(o, "timing: {}", outcome.timing_path.display())?;
     writeln!(o, "report: {}", outcome.report_path.display())?;
     for p in &outcome.figure_paths {
         writeln!(o, "figure: {}", p.display())?;
     }
+    if let Some((p, s)) = &outcome.recording {
+        writeln!(
+            o,
+            "recording: {} ({} runs, {} ticks, {} calls)",
+            p.display(),
+            s.runs,
+            s.ticks,
+            s.calls
+        )?;
+    }
     Ok(ExitCode::SUCCESS)
+}
+
+/// `hotcell replay FILE`: exit 0 when every command reproduced, 1 on a
+/// divergence, 2 when the file does not read or rebuild.
+fn replay(file: &Path) -> anyhow::Result<ExitCode> {
+    use hotcell::replay::{ReplayOutcome, RunSummary};
+    let started = std::time::Instant::now();
+    let outcome = match hotcell::replay::replay_file(file) {
+        Ok(o) => o,
+        Err(e) => {
+            let _ = writeln!(std::io::stderr(), "error: {}: {e}", file.display());
+            return Ok(ExitCode::from(2));
+        }
+    };
+    let mut o = std::io::stdout().lock();
+    let show = |o: &mut std::io::StdoutLock<'_>, runs: &[RunSummary]| -> std::io::Result<()> {
+        for r in runs {
+            writeln!(
+                o,
+                "{}: {}: {} ticks, {} commands identical",
+                r.run, r.kind, r.ticks, r.commands
+            )?;
+        }
+        Ok(())
+    };
+    match outcome {
+        ReplayOutcome::Same(runs) => {
+            show(&mut o, &runs)?;
+            writeln!(
+                o,
+                "replay: {} runs, {} ticks, {} commands reproduced bit for bit in {:.2} s",
+                runs.len(),
+                runs.iter().map(|r| r.ticks).sum::<usize>(),
+                runs.iter().map(|r| r.commands).sum::<u64>(),
+                started.elapsed().as_secs_f64()
+            )?;
+            Ok(ExitCode::SUCCESS)
+        }
+        ReplayOutcome::Diverged { before, divergence } => {
+            show(&mut o, &before)?;
+            writeln!(o, "divergence: {divergence}")?;
+            Ok(ExitCode::FAILURE)
+        }
+    }
 }
 
 /// The `emulate` commands: emulated devices on real wires, driven by a

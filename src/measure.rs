@@ -1,31 +1,38 @@
-//! `hotcell measure [CONFIG] [--sensor NAME] [--json] [--out DIR]`: one
-//! structured-light measurement of the pipe on the configured cell (the
+//! `hotcell measure [CONFIG] [--sensor NAME] [--aim] [--json] [--out DIR]`:
+//! one structured-light measurement of the pipe on the configured cell (the
 //! simulator), reported in the robot base frame.
 //!
 //! 1. **Sensor.** A structured-light sensor is a pan/tilt unit carrying one
 //!    camera and one projector; it is named after the unit without its
-//!    `-pt` suffix (`sl-base` for `sl-base-pt`). `--sensor` picks one;
-//!    otherwise every sensor is aimed at the pipe (the config's nominal
-//!    pose, the planner's prior) and the one chosen is the one whose
-//!    predicted pipe surface fits its unambiguous range best: the smallest
-//!    ratio of the surface's disparity spread `b·(1/z_near − 1/z_far)` to
-//!    0.9 of a grid pitch (ties: the most dots on the pipe).
-//! 2. **Aim and working range.** The unit is turned so that its head's x
-//!    axis points at the pipe's axis point nearest the head (within the
-//!    pipe's extent), clamped to its travel. The correspondence gate's
-//!    depth window (the sensor's unambiguous range,
-//!    `CorrespondenceConfig::unambiguous_range`) is centred in inverse
-//!    depth on the predicted visible surface: `perception`'s default
-//!    window (0.77–0.92 m, planned for a 0.78 m stand-off) would cut the
-//!    config's pipe, whose front is ≈ 0.88 m from `sl-base`.
-//! 3. **Chain.** `base_from_cam = base_from_mount · mount_from_pantilt(pan,
+//!    `-pt` suffix (`sl-base` for `sl-base-pt`). `--sensor` picks one.
+//! 2. **Locating the pipe: inspection (default).** The pipe's pose is not
+//!    used: the sensor scans its pan/tilt range from its current direction
+//!    (`hotcell_controllers::perception::scan`: a spiral of overlapping
+//!    views, at each the depth searched over a ladder of unambiguous
+//!    windows) until it sees a cylinder of plausible radius, re-centres on
+//!    it and measures it. Without `--sensor` (or `[inspection] sensor`),
+//!    the sensors are tried in turn, the world-mounted ones first. The
+//!    search region and radius range are [`scan_config`]'s (the config's
+//!    `[inspection]`).
+//! 3. **`--aim`: aiming at the nominal pipe.** Every sensor is aimed at the
+//!    config's nominal pipe pose (the planner's prior) and the one chosen is
+//!    the one whose predicted pipe surface fits its unambiguous range best:
+//!    the smallest ratio of the surface's disparity spread
+//!    `b·(1/z_near − 1/z_far)` to 0.9 of a grid pitch (ties: the most dots
+//!    on the pipe). The unit is turned so that its head's x axis points at
+//!    the pipe's axis point nearest the head (within the pipe's extent),
+//!    clamped to its travel. The correspondence gate's depth window (the
+//!    sensor's unambiguous range, `CorrespondenceConfig::unambiguous_range`)
+//!    is centred in inverse depth on the predicted visible surface.
+//! 4. **Chain.** `base_from_cam = base_from_mount · mount_from_pantilt(pan,
 //!    tilt) · pantilt_from_cam` with the unit's *measured* (encoder)
 //!    angles, the config's mounts and head height; the paper's B1toC1.
-//! 4. **Output.** The pipe's radius, axis point and direction with their
-//!    standard deviations; `DIR/grid.png` (the frame with every detection
-//!    marked red and every correspondence used by the fit green),
-//!    `DIR/range.png` (the range map, depth colour-coded at each point's
-//!    pixel) and `DIR/range.csv` (every triangulated point, camera frame).
+//! 5. **Output.** The pipe's radius, axis point and direction with their
+//!    standard deviations, the views scanned and the simulated time spent;
+//!    `DIR/grid.png` (the frame with every detection marked red and every
+//!    correspondence used by the fit green), `DIR/range.png` (the range
+//!    map, depth colour-coded at each point's pixel) and `DIR/range.csv`
+//!    (every triangulated point, camera frame).
 
 use core::time::Duration;
 use std::io::Write as _;
@@ -34,9 +41,13 @@ use std::process::ExitCode;
 
 use crate::cell::SimCellHandle;
 use crate::config::{self, CellConfig, MountConfig, PanTiltBackend, ShapeKind};
+use crate::selftest::SimPacer;
 use anyhow::{Context as _, bail};
 use hotcell_controllers::perception::correspond::CorrespondenceConfig;
 use hotcell_controllers::perception::detect::Detector;
+use hotcell_controllers::perception::scan::{
+    InspectionConfig, InspectionError, Scanner, SensorGeometry, ViewRecord,
+};
 use hotcell_controllers::perception::{CylinderMeasurement, Perception, PerceptionConfig};
 use hotcell_hal::Timestamp;
 use hotcell_hal::camera::{
@@ -57,6 +68,10 @@ pub struct MeasureArgs {
     /// default: the one whose range fits the pipe best.
     #[arg(long)]
     sensor: Option<String>,
+    /// Aim at the config's nominal pipe pose instead of scanning for the
+    /// pipe (inspection, the default).
+    #[arg(long)]
+    aim: bool,
     /// Print one JSON object instead of text.
     #[arg(long)]
     json: bool,
@@ -361,7 +376,11 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(2));
         }
     };
-    let r = measure_pipe(&config, &cell, args.sensor.as_deref())?;
+    let r = if args.aim {
+        aim_and_measure_pipe(&config, &cell, args.sensor.as_deref())?
+    } else {
+        measure_pipe(&config, &cell, args.sensor.as_deref())?
+    };
     let PipeMeasurement {
         measurement: m,
         frame_name,
@@ -375,9 +394,11 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
         frame,
         intrinsics: k,
         perception: pc,
-        pipe_name,
-        configured_radius,
-        base_from_pipe,
+        configured,
+        located_by,
+        views_scanned,
+        locate_seconds,
+        frame_points,
         ..
     } = r;
     std::fs::create_dir_all(&args.out)
@@ -391,14 +412,22 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
     let grid_path = args.out.join("grid.png");
     let range_path = args.out.join("range.png");
     let csv_path = args.out.join("range.csv");
-    write_grid(&frame, &detections, &m, &grid_path)?;
+    write_grid(&frame, &detections, &m, frame_points, &grid_path)?;
     write_range(&frame, &m, &k, depth_range, &range_path)?;
     write_csv(&m, &csv_path)?;
 
     let axis_point_sigma = m.axis_point_covariance.trace().sqrt();
     let axis_dir_sigma = m.axis_dir_covariance.trace().sqrt();
-    let configured_axis = base_from_pipe.rotation * Vector3::z();
-    let configured_point = base_from_pipe * Point3::origin();
+    let configured_json = configured.as_ref().map(|c| {
+        let axis = c.base_from_pipe.rotation * Vector3::z();
+        let point = c.base_from_pipe * Point3::origin();
+        serde_json::json!({
+            "name": c.name,
+            "radius_m": c.radius,
+            "axis_point_m": [point.x, point.y, point.z],
+            "axis_dir": [axis.x, axis.y, axis.z],
+        })
+    });
     let mut o = std::io::stdout().lock();
     if args.json {
         let v = serde_json::json!({
@@ -422,11 +451,10 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             "normalized_rms": m.diagnostics.normalized_rms,
             "chain_error_m": chain_error.0,
             "chain_error_rad": chain_error.1,
-            "configured": {
-                "radius_m": configured_radius,
-                "axis_point_m": [configured_point.x, configured_point.y, configured_point.z],
-                "axis_dir": [configured_axis.x, configured_axis.y, configured_axis.z],
-            },
+            "configured": configured_json,
+            "located_by": located_by.as_str(),
+            "views_scanned": views_scanned,
+            "locate_time_s": locate_seconds,
             "grid_image": grid_path.display().to_string(),
             "range_image": range_path.display().to_string(),
             "range_csv": csv_path.display().to_string(),
@@ -435,9 +463,8 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
     } else {
         writeln!(
             o,
-            "{}: pipe `{}` measured by `{}` (pan {:.4} rad, tilt {:.4} rad; working range {:.3}–{:.3} m, predicted surface {:.3}–{:.3} m)",
+            "{}: pipe measured by `{}` (pan {:.4} rad, tilt {:.4} rad; working range {:.3}–{:.3} m, predicted surface {:.3}–{:.3} m)",
             config.name(),
-            pipe_name,
             sensor,
             pan_tilt.pan,
             pan_tilt.tilt,
@@ -449,9 +476,12 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
         writeln!(o, "frame: {frame_name}")?;
         writeln!(
             o,
-            "radius      {:.5} m ± {:.5} m (configured {:.5} m)",
-            m.radius, m.radius_sigma, configured_radius
+            "located by  {}: {} view(s), {:.3} s simulated",
+            located_by.as_str(),
+            views_scanned,
+            locate_seconds
         )?;
+        writeln!(o, "radius      {:.5} m ± {:.5} m", m.radius, m.radius_sigma)?;
         writeln!(
             o,
             "axis point  [{:.5}, {:.5}, {:.5}] m ± {:.5} m across the axis",
@@ -459,15 +489,18 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
         )?;
         writeln!(
             o,
-            "axis dir    [{:.5}, {:.5}, {:.5}] ± {:.5} rad (configured [{:.5}, {:.5}, {:.5}])",
-            m.axis_dir.x,
-            m.axis_dir.y,
-            m.axis_dir.z,
-            axis_dir_sigma,
-            configured_axis.x,
-            configured_axis.y,
-            configured_axis.z
+            "axis dir    [{:.5}, {:.5}, {:.5}] ± {:.5} rad",
+            m.axis_dir.x, m.axis_dir.y, m.axis_dir.z, axis_dir_sigma,
         )?;
+        if let Some(c) = &configured {
+            let axis = c.base_from_pipe.rotation * Vector3::z();
+            let point = c.base_from_pipe * Point3::origin();
+            writeln!(
+                o,
+                "configured  `{}`: radius {:.5} m, axis point [{:.5}, {:.5}, {:.5}] m, dir [{:.5}, {:.5}, {:.5}]",
+                c.name, c.radius, point.x, point.y, point.z, axis.x, axis.y, axis.z
+            )?;
+        }
         writeln!(
             o,
             "points      {} used of {} triangulated ({} detections), extent {:.3} m, normalised RMS {:.3}",
@@ -522,30 +555,90 @@ pub struct PipeMeasurement {
     pub intrinsics: CameraIntrinsics,
     /// The chain's configuration.
     pub perception: PerceptionConfig,
-    /// The nominal pipe's name in the config.
-    pub pipe_name: String,
-    /// The nominal pipe's radius, m.
-    pub configured_radius: f64,
-    /// The nominal pipe's pose, robot base frame.
+    /// The config's nominal pipe, when its scene has one (reported beside
+    /// the measurement; a scan does not use it).
+    pub configured: Option<ConfiguredPipe>,
+    /// How the pipe was located.
+    pub located_by: Locate,
+    /// Views taken to locate it: the scan's views over every sensor tried
+    /// (the re-centred view not counted); 1 when aimed.
+    pub views_scanned: usize,
+    /// Simulated time spent locating and measuring it, s.
+    pub locate_seconds: f64,
+    /// The scan's views with the sensor that found it (empty when aimed).
+    pub scan_views: Vec<ViewRecord>,
+    /// How many of the range points come from `frame` (the first ones;
+    /// a scan fits several frames of its final view together).
+    pub frame_points: usize,
+}
+
+/// The config's nominal pipe, robot base frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfiguredPipe {
+    /// Its name in the scene.
+    pub name: String,
+    /// Its radius, m.
+    pub radius: f64,
+    /// Its pose (z along the axis).
     pub base_from_pipe: Isometry3<f64>,
 }
 
-/// Runs the measurement `hotcell measure` does on the simulated `cell`
-/// built from `config`: chooses the sensor (`sensor_name`, or the one
-/// whose range fits the config's nominal pipe best), aims its pan/tilt
-/// unit (stepping the simulator until it settles), grabs a frame with the
-/// projector on and measures the cylinder through the base-frame chain.
+/// How `measure_pipe` located the pipe.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Locate {
+    /// Inspection: a pan/tilt scan with structured light.
+    Scan,
+    /// Aimed at the config's nominal pipe pose.
+    Aim,
+}
+
+impl Locate {
+    /// `"scan"` or `"aim"`.
+    #[must_use]
+    pub const fn as_str(self) -> &'static str {
+        match self {
+            Self::Scan => "scan",
+            Self::Aim => "aim",
+        }
+    }
+}
+
+/// Runs the measurement `hotcell measure --aim` does on the simulated
+/// `cell` built from `config`: chooses the sensor (`sensor_name`, or the
+/// one whose range fits the config's nominal pipe best), aims its pan/tilt
+/// unit at the config's nominal pipe (stepping the simulator until it
+/// settles), grabs a frame with the projector on and measures the cylinder
+/// through the base-frame chain.
 ///
 /// # Errors
 /// No pipe or sensor in the config, no sensor seeing the pipe, a device
 /// error, or the perception chain's refusal (with the plan's figures).
-pub fn measure_pipe(
+pub fn aim_and_measure_pipe(
     config: &CellConfig,
     cell: &SimCellHandle,
     sensor_name: Option<&str>,
 ) -> anyhow::Result<PipeMeasurement> {
-    let sim = cell.sim();
     let pipe = find_pipe(config)?;
+    let (_, world_from_base) = world_from_base(config);
+    let configured = ConfiguredPipe {
+        name: pipe.name.clone(),
+        radius: pipe.radius,
+        base_from_pipe: world_from_base.inverse() * pipe.world_from_pipe,
+    };
+    aim_and_measure(config, cell, sensor_name, pipe, Some(configured))
+}
+
+/// Aims a sensor at `pipe` (the config's nominal one, or the one a scan
+/// located) and measures: the body of [`aim_and_measure_pipe`].
+fn aim_and_measure(
+    config: &CellConfig,
+    cell: &SimCellHandle,
+    sensor_name: Option<&str>,
+    pipe: Pipe,
+    configured: Option<ConfiguredPipe>,
+) -> anyhow::Result<PipeMeasurement> {
+    let sim = cell.sim();
+    let started = sim.now();
     let (frame_name, world_from_base) = world_from_base(config);
     let base_from_pipe = world_from_base.inverse() * pipe.world_from_pipe;
     let all = sensors(config);
@@ -669,10 +762,148 @@ pub fn measure_pipe(
         frame,
         intrinsics: k,
         perception: pc,
-        pipe_name: pipe.name,
-        configured_radius: pipe.radius,
-        base_from_pipe,
+        configured,
+        located_by: Locate::Aim,
+        views_scanned: 1,
+        locate_seconds: sim.now().saturating_since(started).as_secs_f64(),
+        scan_views: Vec::new(),
+        frame_points: usize::MAX,
     })
+}
+
+/// The inspection parameters [`measure_pipe`] scans with: the config's
+/// `[inspection]` ranges over the controllers' defaults
+/// (`InspectionConfig::default()`: depths 0.4–2.0 m, radii 0.03–0.6 m,
+/// the unit's whole travel from its current direction, 30 % overlap).
+/// Nothing of the config's pipe is used.
+#[must_use]
+pub fn scan_config(config: &CellConfig) -> InspectionConfig {
+    let mut c = InspectionConfig::default();
+    let Some(s) = config.inspection.as_ref().map(|s| s.get_ref()) else {
+        return c;
+    };
+    let bounds = |v: Option<[f64; 2]>| v.and_then(|[a, b]| hotcell_hal::Bounds::try_new(a, b).ok());
+    if let Some([a, b]) = s.radius {
+        c.radius_range = (a, b);
+    }
+    if let Some([a, b]) = s.depth {
+        c.depth_range = (a, b);
+    }
+    c.pan = bounds(s.pan).or(c.pan);
+    c.tilt = bounds(s.tilt).or(c.tilt);
+    c.overlap = s.overlap.unwrap_or(c.overlap);
+    c
+}
+
+/// Runs the measurement `hotcell measure` does on the simulated `cell`
+/// built from `config`, without the config's pipe pose: inspection
+/// ([`Scanner::inspect`], parameters from [`scan_config`]) with the sensor
+/// `sensor_name` (or `[inspection] sensor`), or each sensor in turn
+/// (world-mounted first) until one finds a cylinder of the scan's radius
+/// range; the simulator is stepped in lockstep ([`SimPacer`]).
+///
+/// # Errors
+/// No sensor in the config, an unknown sensor, no pipe found by any
+/// sensor (the views scanned by each), a device error, or a refused
+/// inspection configuration.
+pub fn measure_pipe(
+    config: &CellConfig,
+    cell: &SimCellHandle,
+    sensor_name: Option<&str>,
+) -> anyhow::Result<PipeMeasurement> {
+    let sim = cell.sim();
+    let started = sim.now();
+    let (frame_name, world_from_base) = world_from_base(config);
+    let configured = find_pipe(config).ok().map(|p| ConfiguredPipe {
+        name: p.name,
+        radius: p.radius,
+        base_from_pipe: world_from_base.inverse() * p.world_from_pipe,
+    });
+    let all = sensors(config);
+    if all.is_empty() {
+        bail!(
+            "the cell has no structured-light sensor (a pan/tilt unit carrying a camera and a projector)"
+        );
+    }
+    let configured_sensor = config
+        .inspection
+        .as_ref()
+        .and_then(|s| s.get_ref().sensor.as_deref());
+    let mut candidates: Vec<&Sensor> = match sensor_name.or(configured_sensor) {
+        Some(name) => {
+            let s = all
+                .iter()
+                .find(|s| s.name == name || s.unit == name)
+                .with_context(|| {
+                    let names: Vec<&str> = all.iter().map(|s| s.name.as_str()).collect();
+                    format!("no sensor `{name}` (the cell has {})", names.join(", "))
+                })?;
+            vec![s]
+        }
+        None => all.iter().collect(),
+    };
+    candidates.sort_by_key(|s| !matches!(s.mount, MountConfig::World(_)));
+    let inspection = scan_config(config);
+    let mut views = 0;
+    let mut misses = Vec::new();
+    for sensor in candidates {
+        let geometry = SensorGeometry {
+            base_from_mount: base_from_mount(config, cell, &sensor.mount)?,
+            head_height: sensor.head_height,
+            head_from_cam: sensor.head_from_cam,
+            head_from_projector: sensor.head_from_projector,
+        };
+        let mut pt = sim.pan_tilt(&sensor.unit)?;
+        let mut cam = sim.camera(&sensor.camera)?;
+        let mut proj = sim.projector(&sensor.projector)?;
+        let mut pacer = SimPacer::new(sim);
+        let mut scanner = Scanner::new(inspection)?;
+        let i = match scanner.inspect(&geometry, &mut pt, &mut cam, &mut proj, &mut pacer) {
+            Ok(i) => i,
+            Err(InspectionError::NotFound { views: v, .. }) => {
+                views += v;
+                misses.push(format!("`{}`: {v} views", sensor.name));
+                continue;
+            }
+            Err(e) => {
+                return Err(e).with_context(|| format!("inspection with `{}`", sensor.name));
+            }
+        };
+        views += i.views.len();
+        let chain_error = {
+            let truth = world_from_base.inverse() * sim.optical_pose(&sensor.camera)?;
+            let d = truth.inverse() * i.base_from_cam;
+            (d.translation.vector.norm(), d.rotation.angle())
+        };
+        return Ok(PipeMeasurement {
+            measurement: i.measurement,
+            frame_name,
+            world_from_base,
+            base_from_cam: i.base_from_cam,
+            sensor: sensor.name.clone(),
+            camera: sensor.camera.clone(),
+            projector: sensor.projector.clone(),
+            pan_tilt: i.pan_tilt,
+            depth_range: i.depth_range,
+            predicted_depth: i.predicted_depth,
+            chain_error,
+            frame: i.frame,
+            intrinsics: i.intrinsics,
+            perception: i.perception,
+            configured,
+            located_by: Locate::Scan,
+            views_scanned: views,
+            locate_seconds: sim.now().saturating_since(started).as_secs_f64(),
+            scan_views: i.views,
+            frame_points: i.frame_points,
+        });
+    }
+    bail!(
+        "no cylinder of radius {:.3}–{:.3} m found by scanning ({})",
+        inspection.radius_range.0,
+        inspection.radius_range.1,
+        misses.join(", ")
+    )
 }
 
 /// An RGB copy of a grey frame.
@@ -721,11 +952,13 @@ fn save(
 }
 
 /// The frame with detections (red crosses) and the fit's correspondences
-/// (green rings).
+/// in it (green rings: the inliers among its first `frame_points` range
+/// points).
 fn write_grid(
     frame: &OwnedFrame,
     detections: &[Point2<f64>],
     m: &CylinderMeasurement,
+    frame_points: usize,
     path: &Path,
 ) -> anyhow::Result<()> {
     let (w, h, mut rgb) = rgb_of(frame)?;
@@ -736,7 +969,7 @@ fn write_grid(
             put(&mut rgb, w, h, x, y + k, [255, 40, 40]);
         }
     }
-    for &i in &m.camera_fit.inliers {
+    for &i in m.camera_fit.inliers.iter().filter(|&&i| i < frame_points) {
         let Some(d) = m.points.get(i).and_then(|p| detections.get(p.detection)) else {
             continue;
         };

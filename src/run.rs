@@ -12,6 +12,16 @@
 //! `hotcell_runtime::ipc` (see `runtime/README.md`). Nothing in the loop
 //! blocks on I/O: the loop prints only on safety transitions.
 //!
+//! Every device's driver runs in its own task (thread,
+//! `hotcell_runtime::driver_task`): the loop hands it the cycle's read or
+//! command and waits for the reply up to half a period; a driver whose
+//! thread ended is `driver-dead`, one that owes its reply for
+//! `--driver-deadline` cycles is `driver-late`. The console E-stop
+//! (`hotcell estop [--reset]`, `daemon/estop`) and the E-stop inputs
+//! (`--estop-input`) are read every cycle. With `--lockstep` the cell's
+//! clock advances one cycle per controller cycle instead of in real time
+//! (the protocol is in `runtime/README.md`).
+//!
 //! It starts in the safe state, waiting for a controller; SIGTERM/SIGINT
 //! put the cell in its safe state and exit 0.
 
@@ -25,19 +35,22 @@ use anyhow::Context as _;
 use hotcell::cell::{self, SimCellHandle};
 use hotcell::config;
 use hotcell_hal::cylinder::{CylinderLimits, PowerCylinder};
+use hotcell_hal::digital::DigitalInput;
 use hotcell_hal::force::ForceSensor;
 use hotcell_hal::limit::Clamped;
 use hotcell_hal::monitor::Monitored;
 use hotcell_hal::projector::Projector;
 use hotcell_hal::servo::{Arm, ArmPosition, ArmVelocity, JointLimits, JointState};
 use hotcell_hal::wheel::{SteeredWheel, SteeringLimits};
-use hotcell_hal::{Error as _, ErrorKind, ManualClock, Timestamp};
+use hotcell_hal::{ErrorKind, ManualClock, Timestamp};
+use hotcell_runtime::driver_task::{DriverTask, Poll};
 use hotcell_runtime::ipc::{
-    self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, CONTROL_INJECT_FAULT,
-    CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CobotCommandMsg, FAULT_DEVICE, FAULT_DISCONNECT,
-    FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT, ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg,
-    LoopStatsMsg, MAX_WHEELS, Message, Pub, SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg,
-    SimControlMsg, Sub, WheelStatesMsg,
+    self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, CONTROL_DRIVER_HANG,
+    CONTROL_DRIVER_KILL, CONTROL_ESTOP_PRESS, CONTROL_ESTOP_RELEASE, CONTROL_INJECT_FAULT,
+    CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CobotCommandMsg, CycleDoneMsg, ESTOP_ENGAGE,
+    ESTOP_RESET, EStopMsg, FAULT_DEVICE, FAULT_DISCONNECT, FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT,
+    ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS, Message, Pub,
+    SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg, SimControlMsg, Sub, WheelStatesMsg,
 };
 use hotcell_runtime::periodic::{MonotonicLoopClock, Periodic};
 use hotcell_runtime::record::{BackgroundRecorder, Recorder, Topic};
@@ -47,8 +60,8 @@ use hotcell_runtime::supervisor::{
     CycleInput, Fault, Heartbeat, SafeReason, SafetyState, Supervisor, SupervisorConfig, Transition,
 };
 use hotcell_sim::{
-    FaultKind, FaultSpec, OperatorIntent, SimArm, SimCylinder, SimForceSensor, SimProjector,
-    SimWheel,
+    FaultKind, FaultSpec, OperatorIntent, SimArm, SimCylinder, SimEStopInput, SimForceSensor,
+    SimProjector, SimWheel,
 };
 
 /// Exit code for a config that does not load or assemble.
@@ -86,6 +99,42 @@ pub(crate) struct RunArgs {
     /// simulated operator's push): for tests of the simulated cell only.
     #[arg(long)]
     sim_control: bool,
+    /// Lockstep with the controller (simulated cells): the cell's clock
+    /// advances one cycle only when the armed controller has sent
+    /// `controller/cycle_done` for it; until a controller first arms the
+    /// cell it holds at its first cycle (see runtime/README.md).
+    #[arg(long)]
+    lockstep: bool,
+    /// Lockstep: seconds to wait for the armed controller's cycle before
+    /// going on in real time (its heartbeat deadline then trips the cell).
+    #[arg(long, default_value_t = 1.0, value_name = "SECONDS")]
+    lockstep_timeout: f64,
+    /// A simulated E-stop input (the E-stop loop on the I/O node's digital
+    /// input) named NAME, pressed and released through `daemon/sim_control`.
+    #[arg(long = "estop-input", value_name = "NAME")]
+    estop_inputs: Vec<String>,
+    /// Cycles a device's driver task may owe its reply before the cell
+    /// goes to its safe state (driver-late): a driver that stops answering
+    /// in cycle k trips the cell in cycle k + CYCLES.
+    #[arg(long, default_value_t = 2, value_name = "CYCLES")]
+    driver_deadline: u64,
+}
+
+/// `hotcell estop` arguments.
+#[derive(Debug, clap::Args)]
+pub(crate) struct EStopArgs {
+    /// The cell config (TOML): gives the cell name.
+    #[arg(default_value = "/etc/hotcell/cell.toml")]
+    config: PathBuf,
+    /// The cell name (instead of reading the config).
+    #[arg(long)]
+    name: Option<String>,
+    /// Release the console E-stop (the controller must then re-arm).
+    #[arg(long)]
+    reset: bool,
+    /// Seconds to wait for the daemon to confirm.
+    #[arg(long, default_value_t = 2.0)]
+    timeout: f64,
 }
 
 /// `hotcell status` arguments.
@@ -102,9 +151,32 @@ pub(crate) struct StatusArgs {
     timeout: f64,
 }
 
+/// What a driver task answers: the device's reading, or the failure's
+/// kind and text.
+type Outcome = Result<Reply, (ErrorKind, String)>;
+
+/// A driver task's successful reply.
+enum Reply {
+    Done,
+    Joints(Vec<JointState>),
+    Wrench(hotcell_hal::force::WrenchSample),
+    Wheel(hotcell_hal::wheel::SteeringState),
+    Cylinder(hotcell_hal::cylinder::CylinderState),
+}
+
+fn fail<E: hotcell_hal::Error>(e: &E) -> (ErrorKind, String) {
+    (e.kind(), e.to_string())
+}
+
+type ArmTask = DriverTask<Clamped<SimArm, Vec<JointLimits>>, Outcome>;
+type ForceTask = DriverTask<Monitored<SimForceSensor, ManualClock>, Outcome>;
+type WheelTask = DriverTask<Clamped<SimWheel, SteeringLimits>, Outcome>;
+type CylinderTask = DriverTask<Clamped<SimCylinder, CylinderLimits>, Outcome>;
+type ProjectorTask = DriverTask<SimProjector, Outcome>;
+
 struct ArmPort {
-    dev: Clamped<SimArm, Vec<JointLimits>>,
-    states: Vec<JointState>,
+    task: ArmTask,
+    dof: usize,
     states_pub: Pub<JointStatesMsg>,
     command_sub: Sub<ArmCommandMsg>,
     name: usize,
@@ -112,29 +184,106 @@ struct ArmPort {
 }
 
 struct ForcePort {
-    dev: Monitored<SimForceSensor, ManualClock>,
+    task: ForceTask,
     wrench_pub: Pub<ForceSampleMsg>,
     name: usize,
     topic: Option<Topic>,
 }
 
 struct CobotPort {
-    wheels: Vec<(usize, Clamped<SimWheel, SteeringLimits>)>,
-    cylinder: Option<(usize, Clamped<SimCylinder, CylinderLimits>)>,
+    wheels: Vec<(usize, WheelTask)>,
+    cylinder: Option<(usize, CylinderTask)>,
     states_pub: Pub<WheelStatesMsg>,
     command_sub: Sub<CobotCommandMsg>,
     topics: Option<(Topic, Topic)>,
 }
 
-/// A device-level fault seen in a cycle: (stale?, device name index).
-type FaultMark = (bool, usize);
+/// A device-level fault seen in a cycle (device name index).
+#[derive(Debug, Clone, Copy)]
+enum FaultMark {
+    /// The device failed (fault, disconnect), or its driver task ended.
+    Dead(usize),
+    /// Its data is stale or timed out.
+    Stale(usize),
+    /// Its driver task has owed a reply for this many cycles.
+    Late(usize, u64),
+}
+
+/// A driver task's standing: dead, or late by the deadline (cycles). In
+/// the cycle a driver would become late it gets a last `reply_wait` to
+/// answer (a driver thread the machine did not schedule for a while is
+/// not hung).
+fn task_fault<D: Send + 'static>(
+    t: &mut DriverTask<D, Outcome>,
+    name: usize,
+    cycle: u64,
+    (deadline, reply_wait): (u64, Duration),
+    faults: &mut Vec<FaultMark>,
+) {
+    t.check();
+    if t.dead().is_some() {
+        faults.push(FaultMark::Dead(name));
+    } else if let Some(since) = t.late_since() {
+        let owed = cycle.saturating_sub(since);
+        let answered = owed == deadline && t.wait_owed(Instant::now() + reply_wait);
+        if t.dead().is_some() {
+            faults.push(FaultMark::Dead(name));
+        } else if owed >= deadline && !answered {
+            faults.push(FaultMark::Late(name, owed));
+        }
+    }
+}
+
+/// Driver threads' panics are caught on their thread and reported as the
+/// driver's death (`driver-dead`): the hook prints one line for them,
+/// without the backtrace (which would keep the dying driver busy), and
+/// leaves every other panic to the default hook.
+fn quiet_driver_panics() {
+    let default = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let thread = std::thread::current();
+        match thread.name() {
+            Some(name) if name.starts_with("driver:") => {
+                let at = info
+                    .location()
+                    .map(|l| format!(" at {}:{}", l.file(), l.line()))
+                    .unwrap_or_default();
+                let _ = writeln!(
+                    std::io::stderr(),
+                    "hotcell run: {name} panicked{at}; the driver is dead"
+                );
+            }
+            _ => default(info),
+        }
+    }));
+}
+
+/// Kills (the next job panics on the driver's thread) or hangs (the next
+/// job never returns) a driver task: `daemon/sim_control` fault injection.
+fn sabotage<D: Send + 'static>(t: &mut DriverTask<D, Outcome>, cycle: u64, kill: bool) -> bool {
+    if kill {
+        t.submit(cycle, |_| -> Outcome {
+            panic!("driver killed by sim control")
+        })
+    } else {
+        t.submit(cycle, |_| -> Outcome {
+            loop {
+                std::thread::park();
+            }
+        })
+    }
+}
 
 struct Daemon {
     names: Vec<String>,
     arms: Vec<ArmPort>,
     forces: Vec<ForcePort>,
     cobot: Option<CobotPort>,
-    projectors: Vec<(usize, SimProjector)>,
+    projectors: Vec<(usize, ProjectorTask)>,
+    /// How long a phase of the loop waits for its driver tasks' replies.
+    reply_wait: Duration,
+    /// Cycles a driver task may owe a reply before it counts as late.
+    driver_deadline: u64,
     heartbeat_sub: Sub<HeartbeatMsg>,
     safety_pub: Pub<SafetyStateMsg>,
     stats_pub: Pub<LoopStatsMsg>,
@@ -150,6 +299,15 @@ struct Daemon {
     /// `daemon/sim_control`, when `--sim-control` was given.
     control_sub: Option<(Sub<SimControlMsg>, Option<Topic>)>,
     safety_topic: Option<Topic>,
+    /// `daemon/estop`: the operator console's E-stop requests.
+    estop_sub: Sub<EStopMsg>,
+    estop_topic: Option<Topic>,
+    /// The console's E-stop is engaged (latched until a reset request).
+    console_estop: bool,
+    /// The E-stop inputs (`--estop-input`).
+    estop_inputs: Vec<(usize, SimEStopInput)>,
+    /// `controller/cycle_done`, in lockstep mode.
+    cycle_done_sub: Option<Sub<CycleDoneMsg>>,
 }
 
 /// Queues `msg` on `topic` when recording (never blocks).
@@ -161,7 +319,11 @@ fn rec<T: Message>(r: &mut Option<BackgroundRecorder>, topic: Option<Topic>, at:
 
 fn mark(faults: &mut Vec<FaultMark>, kind: ErrorKind, name: usize) {
     if kind.requires_safe_state() {
-        faults.push((matches!(kind, ErrorKind::Stale | ErrorKind::Timeout), name));
+        faults.push(if matches!(kind, ErrorKind::Stale | ErrorKind::Timeout) {
+            FaultMark::Stale(name)
+        } else {
+            FaultMark::Dead(name)
+        });
     }
 }
 
@@ -175,8 +337,12 @@ impl Daemon {
         ipc: &Ipc,
         cell_name: &str,
         mut recorder: Option<BackgroundRecorder>,
-        sim_control: bool,
+        args: &RunArgs,
+        reply_wait: Duration,
     ) -> anyhow::Result<Self> {
+        let (sim_control, estop_inputs, lockstep) =
+            (args.sim_control, &args.estop_inputs, args.lockstep);
+        let driver_deadline = args.driver_deadline;
         let sim = cell.sim();
         let mut topic = |name: &str| recorder.as_mut().map(|r| r.topic(name));
         let inv = cell.inventory();
@@ -191,18 +357,11 @@ impl Daemon {
             let raw = sim.arm(&e.name)?;
             let limits = raw.joint_limits();
             let dof = raw.dof();
+            let dev = Clamped::arm(raw, &limits)
+                .with_context(|| format!("limits of arm `{}`", e.name))?;
             arms.push(ArmPort {
-                dev: Clamped::arm(raw, &limits)
-                    .with_context(|| format!("limits of arm `{}`", e.name))?,
-                states: vec![
-                    JointState {
-                        stamp: Timestamp::ZERO,
-                        position: 0.0,
-                        velocity: 0.0,
-                        effort: 0.0,
-                    };
-                    dof
-                ],
+                task: DriverTask::spawn(&e.name, dev)?,
+                dof,
                 states_pub: ipc.publisher(&svc(&e.name, "joint_states")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
                 name: name_of(&e.name),
@@ -212,7 +371,7 @@ impl Daemon {
         let mut forces = Vec::new();
         for e in &inv.force_sensors {
             forces.push(ForcePort {
-                dev: cell.monitored_force_sensor(&e.name)?,
+                task: DriverTask::spawn(&e.name, cell.monitored_force_sensor(&e.name)?)?,
                 wrench_pub: ipc.publisher(&svc(&e.name, "wrench")?)?,
                 name: name_of(&e.name),
                 topic: topic(&svc(&e.name, "wrench")?),
@@ -225,13 +384,15 @@ impl Daemon {
             for e in inv.wheels.iter().take(MAX_WHEELS) {
                 let w = sim.wheel(&e.name)?;
                 let l = w.limits();
-                wheels.push((name_of(&e.name), Clamped::steered_wheel(w, &l)?));
+                let dev = Clamped::steered_wheel(w, &l)?;
+                wheels.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
             }
             let cylinder = match inv.cylinders.first() {
                 Some(e) => {
                     let c = sim.cylinder(&e.name)?;
                     let l = c.limits();
-                    Some((name_of(&e.name), Clamped::power_cylinder(c, &l)?))
+                    let dev = Clamped::power_cylinder(c, &l)?;
+                    Some((name_of(&e.name), DriverTask::spawn(&e.name, dev)?))
                 }
                 None => None,
             };
@@ -245,14 +406,22 @@ impl Daemon {
         };
         let mut projectors = Vec::new();
         for e in &inv.projectors {
-            projectors.push((name_of(&e.name), sim.projector(&e.name)?));
+            let dev = sim.projector(&e.name)?;
+            projectors.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
         }
+        let mut inputs = Vec::new();
+        for n in estop_inputs {
+            inputs.push((name_of(n), SimEStopInput::new(n)));
+        }
+        let estop_name = svc("daemon", "estop")?;
         Ok(Self {
             names,
             arms,
             forces,
             cobot,
             projectors,
+            reply_wait,
+            driver_deadline: driver_deadline.max(1),
             heartbeat_sub: ipc.subscriber(&svc("controller", "heartbeat")?)?,
             safety_pub: ipc.publisher(&svc("daemon", "safety")?)?,
             stats_pub: ipc.publisher(&svc("daemon", "loop_stats")?)?,
@@ -266,63 +435,137 @@ impl Daemon {
                 None
             },
             safety_topic: topic(&svc("daemon", "safety")?),
+            estop_sub: ipc.subscriber(&estop_name)?,
+            estop_topic: topic(&estop_name),
+            console_estop: false,
+            estop_inputs: inputs,
+            cycle_done_sub: if lockstep {
+                Some(ipc.subscriber(&svc("controller", "cycle_done")?)?)
+            } else {
+                None
+            },
             rec: recorder,
             now_ns: 0,
         })
     }
 
-    /// Reads every device and publishes its sample; marks failures.
+    /// Reads every device (each through its driver task) and publishes
+    /// its sample; marks failures, dead and late drivers.
     fn sense(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
+        let deadline = Instant::now() + self.reply_wait;
         for a in &mut self.arms {
-            match a.dev.joint_states(&mut a.states) {
-                Ok(()) => {
-                    let m = JointStatesMsg::new(cycle, &a.states);
+            let dof = a.dof;
+            a.task.submit(cycle, move |d| {
+                let mut st = vec![
+                    JointState {
+                        stamp: Timestamp::ZERO,
+                        position: 0.0,
+                        velocity: 0.0,
+                        effort: 0.0,
+                    };
+                    dof
+                ];
+                d.joint_states(&mut st)
+                    .map(|()| Reply::Joints(st))
+                    .map_err(|e| fail(&e))
+            });
+        }
+        for f in &mut self.forces {
+            f.task
+                .submit(cycle, |d| d.read().map(Reply::Wrench).map_err(|e| fail(&e)));
+        }
+        if let Some(c) = &mut self.cobot {
+            for (_, w) in &mut c.wheels {
+                w.submit(cycle, |d| d.state().map(Reply::Wheel).map_err(|e| fail(&e)));
+            }
+            if let Some((_, cyl)) = &mut c.cylinder {
+                cyl.submit(cycle, |d| {
+                    d.state().map(Reply::Cylinder).map_err(|e| fail(&e))
+                });
+            }
+        }
+        for a in &mut self.arms {
+            match a.task.wait(deadline) {
+                Poll::Ready(Ok(Reply::Joints(states))) => {
+                    let m = JointStatesMsg::new(cycle, &states);
                     rec(&mut self.rec, a.topics.map(|t| t.0), self.now_ns, &m);
                     if a.states_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
                     }
                 }
-                Err(e) => mark(faults, e.kind(), a.name),
+                Poll::Ready(Err((kind, _))) => mark(faults, kind, a.name),
+                _ => {}
             }
         }
         for f in &mut self.forces {
-            match f.dev.read() {
-                Ok(s) => {
+            match f.task.wait(deadline) {
+                Poll::Ready(Ok(Reply::Wrench(s))) => {
                     let m = ForceSampleMsg::new(cycle, &s);
                     rec(&mut self.rec, f.topic, self.now_ns, &m);
                     if f.wrench_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
                     }
                 }
-                Err(e) => mark(faults, e.kind(), f.name),
+                Poll::Ready(Err((kind, _))) => mark(faults, kind, f.name),
+                _ => {}
             }
         }
         if let Some(c) = &mut self.cobot {
             let mut m = WheelStatesMsg::empty(cycle);
+            let mut complete = true;
             for (i, (name, w)) in c.wheels.iter_mut().enumerate() {
-                match w.state() {
-                    Ok(s) => {
+                match w.wait(deadline) {
+                    Poll::Ready(Ok(Reply::Wheel(s))) => {
                         m.angle[i] = s.angle;
                         m.rate[i] = s.rate;
                         m.stamp_ns = s.stamp.as_nanos();
                         m.count += 1;
                     }
-                    Err(e) => mark(faults, e.kind(), *name),
+                    Poll::Ready(Err((kind, _))) => mark(faults, kind, *name),
+                    _ => complete = false,
                 }
             }
             if let Some((name, cyl)) = &mut c.cylinder {
-                match cyl.state() {
-                    Ok(s) => {
+                match cyl.wait(deadline) {
+                    Poll::Ready(Ok(Reply::Cylinder(s))) => {
                         m.cylinder_angle = s.angle;
                         m.cylinder_velocity = s.velocity;
                     }
-                    Err(e) => mark(faults, e.kind(), *name),
+                    Poll::Ready(Err((kind, _))) => mark(faults, kind, *name),
+                    _ => complete = false,
                 }
             }
-            rec(&mut self.rec, c.topics.map(|t| t.0), self.now_ns, &m);
-            if c.states_pub.publish(m).is_err() {
-                self.ipc_errors += 1;
+            // A wheel whose driver did not answer leaves no hole in the
+            // message: the message of this cycle is not sent.
+            if complete {
+                rec(&mut self.rec, c.topics.map(|t| t.0), self.now_ns, &m);
+                if c.states_pub.publish(m).is_err() {
+                    self.ipc_errors += 1;
+                }
             }
+        }
+        self.driver_faults(cycle, faults);
+    }
+
+    /// Marks every dead driver task, and every one late by the deadline.
+    fn driver_faults(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
+        let dl = (self.driver_deadline, self.reply_wait);
+        for a in &mut self.arms {
+            task_fault(&mut a.task, a.name, cycle, dl, faults);
+        }
+        for f in &mut self.forces {
+            task_fault(&mut f.task, f.name, cycle, dl, faults);
+        }
+        if let Some(c) = &mut self.cobot {
+            for (name, w) in &mut c.wheels {
+                task_fault(w, *name, cycle, dl, faults);
+            }
+            if let Some((name, cyl)) = &mut c.cylinder {
+                task_fault(cyl, *name, cycle, dl, faults);
+            }
+        }
+        for (name, p) in &mut self.projectors {
+            task_fault(p, *name, cycle, dl, faults);
         }
     }
 
@@ -344,62 +587,171 @@ impl Daemon {
         }
     }
 
-    /// Drives stopped, wheels φ = 0, cylinder stopped, projectors off.
-    /// Every device is asked even when one fails; failures are reported.
-    fn apply_safe_state(&mut self) {
-        let mut out = std::io::stderr();
-        for a in &mut self.arms {
-            if let Err(e) = a.dev.quick_stop() {
-                err(
-                    &mut out,
-                    format_args!("safe state: quick stop of `{}`: {e}", self.names[a.name]),
-                );
+    /// The engaged E-stop's source, if any: the console's latched request
+    /// (`daemon/estop`), else the first active E-stop input. An input that
+    /// cannot be read counts as engaged.
+    fn estop(&mut self) -> Option<String> {
+        loop {
+            match self.estop_sub.next() {
+                Ok(Some(m)) => {
+                    rec(&mut self.rec, self.estop_topic, self.now_ns, &m);
+                    match m.op {
+                        ESTOP_ENGAGE => self.console_estop = true,
+                        ESTOP_RESET => self.console_estop = false,
+                        _ => self.refused += 1,
+                    }
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    self.ipc_errors += 1;
+                    break;
+                }
             }
+        }
+        if self.console_estop {
+            return Some("console".to_owned());
+        }
+        for (name, input) in &mut self.estop_inputs {
+            if input.is_active().unwrap_or(true) {
+                return Some(format!("input {}", self.names[*name]));
+            }
+        }
+        None
+    }
+
+    /// Lockstep: whether `controller` has sent `cycle_done` for `cycle`
+    /// (or later); drains the service.
+    fn cycle_done(&mut self, controller: u64, cycle: u64) -> bool {
+        let Some(sub) = &self.cycle_done_sub else {
+            return false;
+        };
+        let mut done = false;
+        loop {
+            match sub.next() {
+                Ok(Some(m)) => done |= m.controller_id == controller && m.cycle >= cycle,
+                Ok(None) => return done,
+                Err(_) => {
+                    self.ipc_errors += 1;
+                    return done;
+                }
+            }
+        }
+    }
+
+    /// Hands the newest sample of every stream to subscribers that joined
+    /// since it was published (the lockstep loop holding a cycle).
+    fn refresh_connections(&mut self) {
+        let mut ok = self.safety_pub.update_connections() & self.stats_pub.update_connections();
+        for a in &self.arms {
+            ok &= a.states_pub.update_connections();
+        }
+        for f in &self.forces {
+            ok &= f.wrench_pub.update_connections();
+        }
+        if let Some(c) = &self.cobot {
+            ok &= c.states_pub.update_connections();
+        }
+        if !ok {
+            self.ipc_errors += 1;
+        }
+    }
+
+    /// Drives stopped, wheels φ = 0, cylinder stopped, projectors off.
+    /// Every device is asked even when one fails; failures (and drivers
+    /// that cannot take the order: dead or hung) are reported.
+    fn apply_safe_state(&mut self, cycle: u64) {
+        let deadline = Instant::now() + self.reply_wait;
+        let mut asked: Vec<(usize, bool)> = Vec::new();
+        for a in &mut self.arms {
+            let ok = a.task.submit(cycle, |d| {
+                d.quick_stop().map(|()| Reply::Done).map_err(|e| fail(&e))
+            });
+            asked.push((a.name, ok));
         }
         if let Some(c) = &mut self.cobot {
             for (name, w) in &mut c.wheels {
-                if let Err(e) = w.command_angle(0.0) {
-                    err(
-                        &mut out,
-                        format_args!("safe state: `{}` to φ = 0: {e}", self.names[*name]),
-                    );
-                }
+                let ok = w.submit(cycle, |d| {
+                    d.command_angle(0.0)
+                        .map(|()| Reply::Done)
+                        .map_err(|e| fail(&e))
+                });
+                asked.push((*name, ok));
             }
-            if let Some((name, cyl)) = &mut c.cylinder
-                && let Err(e) = cyl.command_velocity(0.0)
-            {
-                err(
-                    &mut out,
-                    format_args!("safe state: stopping `{}`: {e}", self.names[*name]),
-                );
+            if let Some((name, cyl)) = &mut c.cylinder {
+                let ok = cyl.submit(cycle, |d| {
+                    d.command_velocity(0.0)
+                        .map(|()| Reply::Done)
+                        .map_err(|e| fail(&e))
+                });
+                asked.push((*name, ok));
             }
         }
         for (name, p) in &mut self.projectors {
-            if let Err(e) = p.set_enabled(false) {
-                err(
+            let ok = p.submit(cycle, |d| {
+                d.set_enabled(false)
+                    .map(|()| Reply::Done)
+                    .map_err(|e| fail(&e))
+            });
+            asked.push((*name, ok));
+        }
+        let mut replies: Vec<Poll<Outcome>> = Vec::new();
+        for a in &mut self.arms {
+            replies.push(a.task.wait(deadline));
+        }
+        if let Some(c) = &mut self.cobot {
+            for (_, w) in &mut c.wheels {
+                replies.push(w.wait(deadline));
+            }
+            if let Some((_, cyl)) = &mut c.cylinder {
+                replies.push(cyl.wait(deadline));
+            }
+        }
+        for (_, p) in &mut self.projectors {
+            replies.push(p.wait(deadline));
+        }
+        let mut out = std::io::stderr();
+        for ((name, submitted), reply) in asked.into_iter().zip(replies) {
+            let device = &self.names[name];
+            match (submitted, reply) {
+                (true, Poll::Ready(Ok(_))) => {}
+                (true, Poll::Ready(Err((_, e)))) => {
+                    err(&mut out, format_args!("safe state: `{device}`: {e}"));
+                }
+                _ => err(
                     &mut out,
-                    format_args!("safe state: `{}` off: {e}", self.names[*name]),
-                );
+                    format_args!("safe state: the driver of `{device}` did not take the order"),
+                ),
             }
         }
     }
 
     /// Powers the arms for the controller: re-enabled holding position.
-    fn arm_drives(&mut self, faults: &mut Vec<FaultMark>) {
+    fn arm_drives(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
+        let deadline = Instant::now() + self.reply_wait;
         for a in &mut self.arms {
             // A quick-stopped drive is brought back through disable (it
             // is at rest) and enable (holding where it is).
-            let r = a.dev.disable().and_then(|()| a.dev.enable());
-            if let Err(e) = r {
-                mark(faults, e.kind(), a.name);
+            a.task.submit(cycle, |d| {
+                d.disable()
+                    .and_then(|()| d.enable())
+                    .map(|()| Reply::Done)
+                    .map_err(|e| fail(&e))
+            });
+        }
+        for a in &mut self.arms {
+            if let Poll::Ready(Err((kind, _))) = a.task.wait(deadline) {
+                mark(faults, kind, a.name);
             }
         }
     }
 
     /// Drains the command services; while armed applies the newest command
-    /// of the armed controller (clamped by the limit decorators).
-    fn command(&mut self, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
-        for a in &mut self.arms {
+    /// of the armed controller (clamped by the limit decorators), each
+    /// through its driver task, and waits for them to be taken.
+    fn command(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
+        let deadline = Instant::now() + self.reply_wait;
+        let mut sent = Vec::new();
+        for (i, a) in self.arms.iter_mut().enumerate() {
             let Ok(newest) = a.command_sub.latest() else {
                 self.ipc_errors += 1;
                 continue;
@@ -410,51 +762,108 @@ impl Daemon {
                 self.refused += 1;
                 continue;
             }
-            let r = match cmd.mode {
-                ARM_MODE_VELOCITY => a.dev.command_velocities(cmd.values()),
-                ARM_MODE_POSITION => a.dev.command_positions(cmd.values()),
-                _ => Ok(()),
-            };
-            if let Err(e) = r {
-                self.refused += 1;
-                mark(faults, e.kind(), a.name);
+            let values = cmd.values().to_vec();
+            let mode = cmd.mode;
+            if a.task.submit(cycle, move |d| {
+                let r = match mode {
+                    ARM_MODE_VELOCITY => d.command_velocities(&values),
+                    ARM_MODE_POSITION => d.command_positions(&values),
+                    _ => Ok(()),
+                };
+                r.map(|()| Reply::Done).map_err(|e| fail(&e))
+            }) {
+                sent.push(i);
             }
         }
+        let mut cobot_sent = false;
         if let Some(c) = &mut self.cobot {
-            let Ok(newest) = c.command_sub.latest() else {
-                self.ipc_errors += 1;
-                return;
-            };
-            let Some(cmd) = newest else { return };
-            rec(&mut self.rec, c.topics.map(|t| t.1), self.now_ns, &cmd);
-            if armed != Some(cmd.controller_id) || cmd.count as usize != c.wheels.len() {
-                self.refused += 1;
-                return;
+            match c.command_sub.latest() {
+                Err(_) => self.ipc_errors += 1,
+                Ok(None) => {}
+                Ok(Some(cmd)) => {
+                    rec(&mut self.rec, c.topics.map(|t| t.1), self.now_ns, &cmd);
+                    if armed != Some(cmd.controller_id) || cmd.count as usize != c.wheels.len() {
+                        self.refused += 1;
+                    } else {
+                        for (i, (_, w)) in c.wheels.iter_mut().enumerate() {
+                            let angle = cmd.angle[i];
+                            w.submit(cycle, move |d| {
+                                d.command_angle(angle)
+                                    .map(|()| Reply::Done)
+                                    .map_err(|e| fail(&e))
+                            });
+                        }
+                        if let Some((_, cyl)) = &mut c.cylinder {
+                            let v = cmd.cylinder_velocity;
+                            cyl.submit(cycle, move |d| {
+                                d.command_velocity(v)
+                                    .map(|()| Reply::Done)
+                                    .map_err(|e| fail(&e))
+                            });
+                        }
+                        cobot_sent = true;
+                    }
+                }
             }
-            for (i, (name, w)) in c.wheels.iter_mut().enumerate() {
-                if let Err(e) = w.command_angle(cmd.angle[i]) {
+        }
+        for i in sent {
+            let a = &mut self.arms[i];
+            if let Poll::Ready(Err((kind, _))) = a.task.wait(deadline) {
+                self.refused += 1;
+                mark(faults, kind, a.name);
+            }
+        }
+        if cobot_sent && let Some(c) = &mut self.cobot {
+            for (name, w) in &mut c.wheels {
+                if let Poll::Ready(Err((kind, _))) = w.wait(deadline) {
                     self.refused += 1;
-                    mark(faults, e.kind(), *name);
+                    mark(faults, kind, *name);
                 }
             }
             if let Some((name, cyl)) = &mut c.cylinder
-                && let Err(e) = cyl.command_velocity(cmd.cylinder_velocity)
+                && let Poll::Ready(Err((kind, _))) = cyl.wait(deadline)
             {
                 self.refused += 1;
-                mark(faults, e.kind(), *name);
+                mark(faults, kind, *name);
             }
         }
     }
 }
 
 impl Daemon {
+    /// Kills or hangs the driver task of `device`; whether there was one
+    /// (idle) to sabotage.
+    fn sabotage(&mut self, device: &str, kill: bool, cycle: u64) -> bool {
+        let names = &self.names;
+        let is = |i: usize| names[i] == device;
+        if let Some(a) = self.arms.iter_mut().find(|a| is(a.name)) {
+            return sabotage(&mut a.task, cycle, kill);
+        }
+        if let Some(f) = self.forces.iter_mut().find(|f| is(f.name)) {
+            return sabotage(&mut f.task, cycle, kill);
+        }
+        if let Some(c) = &mut self.cobot {
+            if let Some((_, w)) = c.wheels.iter_mut().find(|(n, _)| is(*n)) {
+                return sabotage(w, cycle, kill);
+            }
+            if let Some((_, cyl)) = c.cylinder.as_mut().filter(|(n, _)| is(*n)) {
+                return sabotage(cyl, cycle, kill);
+            }
+        }
+        if let Some((_, p)) = self.projectors.iter_mut().find(|(n, _)| is(*n)) {
+            return sabotage(p, cycle, kill);
+        }
+        false
+    }
+
     /// Applies the pending `daemon/sim_control` requests (with
     /// `--sim-control` only): a fault injected now, or the operator's push.
-    fn sim_control(&mut self, cell: &SimCellHandle) {
+    fn sim_control(&mut self, cell: &SimCellHandle, cycle: u64) {
         let Some((sub, topic)) = &self.control_sub else {
             return;
         };
         let topic = *topic;
+        let mut sabotaged = Vec::new();
         let mut out = std::io::stderr();
         loop {
             let m = match sub.next() {
@@ -511,7 +920,35 @@ impl Daemon {
                     }
                 }
                 CONTROL_OPERATOR_IDLE => sim.set_operator_intent(OperatorIntent::Idle),
+                CONTROL_DRIVER_KILL | CONTROL_DRIVER_HANG => {
+                    sabotaged.push((m.device(), m.op == CONTROL_DRIVER_KILL));
+                }
+                CONTROL_ESTOP_PRESS | CONTROL_ESTOP_RELEASE => {
+                    let device = m.device();
+                    match self.estop_inputs.iter().find(|(_, i)| i.name() == device) {
+                        Some((_, i)) if m.op == CONTROL_ESTOP_PRESS => i.press(),
+                        Some((_, i)) => i.release(),
+                        None => err(
+                            &mut out,
+                            format_args!("sim control: no E-stop input `{device}`"),
+                        ),
+                    }
+                }
                 other => err(&mut out, format_args!("sim control: unknown op {other}")),
+            }
+        }
+        for (device, kill) in sabotaged {
+            let what = if kill { "killed" } else { "hung" };
+            if self.sabotage(&device, kill, cycle) {
+                err(
+                    &mut out,
+                    format_args!("sim control: {what} the driver task of `{device}`"),
+                );
+            } else {
+                err(
+                    &mut out,
+                    format_args!("sim control: no idle driver task `{device}`"),
+                );
             }
         }
     }
@@ -537,6 +974,259 @@ fn safety_message(s: &Supervisor, cycle: u64, last_controller: u64) -> SafetySta
             *controller,
             &format!("armed by controller {controller:#x}"),
         ),
+    }
+}
+
+/// The loop's state shared by the free-running and lockstep loops.
+struct Core {
+    sup: Supervisor,
+    stats: LoopStats,
+    /// Faults of this cycle; faults found while commanding (next cycle's).
+    faults: Vec<FaultMark>,
+    pending: Vec<FaultMark>,
+    safety: SafetyStateMsg,
+    /// The supervisor counts executed cycles: a tick skipped by an overrun
+    /// is counted in the statistics (misses), not as a cycle.
+    cycle: u64,
+    period_ns: u64,
+    started: Instant,
+    stop_after: Option<Duration>,
+}
+
+impl Core {
+    /// Starts a cycle: the faults found while commanding the last one.
+    fn begin(&mut self) {
+        self.cycle += 1;
+        self.faults.clear();
+        self.faults.append(&mut self.pending);
+    }
+
+    /// Runs the supervisor on what this cycle saw and applies the
+    /// transition (safe state, or powering the arms), recording and
+    /// reporting it.
+    fn supervise(
+        &mut self,
+        d: &mut Daemon,
+        heartbeat: Option<Heartbeat>,
+        estop: Option<&str>,
+    ) -> Transition {
+        let marks: Vec<Fault<'_>> = self
+            .faults
+            .iter()
+            .map(|&m| match m {
+                FaultMark::Dead(i) => Fault::DriverDead {
+                    device: d.names[i].as_str(),
+                },
+                FaultMark::Stale(i) => Fault::Stale {
+                    device: d.names[i].as_str(),
+                },
+                FaultMark::Late(i, cycles) => Fault::DriverLate {
+                    device: d.names[i].as_str(),
+                    cycles,
+                },
+            })
+            .collect();
+        let input = CycleInput {
+            heartbeat,
+            estop,
+            faults: &marks,
+        };
+        let transition = self.sup.step(self.cycle, &input);
+        drop(marks);
+        match transition {
+            Transition::EnteredSafe => d.apply_safe_state(self.cycle),
+            Transition::Armed => d.arm_drives(self.cycle, &mut self.pending),
+            Transition::None => {}
+        }
+        if transition != Transition::None {
+            self.safety = safety_message(&self.sup, self.cycle, d.last_controller);
+            rec(&mut d.rec, d.safety_topic, d.now_ns, &self.safety);
+            let _ = writeln!(
+                std::io::stderr(),
+                "hotcell run: cycle {}: {}",
+                self.cycle,
+                self.safety.text()
+            );
+        }
+        transition
+    }
+
+    /// The armed controller.
+    const fn armed(&self) -> Option<u64> {
+        match self.sup.state() {
+            SafetyState::Armed { controller, .. } => Some(*controller),
+            SafetyState::Safe { .. } => None,
+        }
+    }
+
+    /// Publishes the safety state (and every `STATS_EVERY` cycles, or on
+    /// the first, the loop statistics).
+    fn publish(&mut self, d: &mut Daemon) {
+        self.safety.cycle = self.cycle;
+        if d.safety_pub.publish(self.safety).is_err() {
+            d.ipc_errors += 1;
+        }
+        if (self.cycle == 1 || self.cycle.is_multiple_of(STATS_EVERY))
+            && d.stats_pub
+                .publish(LoopStatsMsg::new(
+                    self.cycle,
+                    self.period_ns,
+                    &self.stats.summary(),
+                ))
+                .is_err()
+        {
+            d.ipc_errors += 1;
+        }
+    }
+
+    /// Whether `--duration` has elapsed.
+    fn timed_out(&self) -> bool {
+        self.stop_after.is_some_and(|s| self.started.elapsed() >= s)
+    }
+
+    /// On SIGTERM/SIGINT (`terminate`) or `--duration`: the final safe
+    /// state (reason shutdown), published; returns whether to stop.
+    fn stopping(&mut self, d: &mut Daemon, terminate: bool) -> bool {
+        let timed_out = self.timed_out();
+        if !terminate && !timed_out {
+            return false;
+        }
+        let why = if timed_out {
+            "--duration elapsed"
+        } else {
+            "SIGTERM/SIGINT"
+        };
+        self.sup.trip(
+            self.cycle,
+            SafeReason::Shutdown,
+            format!("daemon stopping ({why})"),
+        );
+        d.apply_safe_state(self.cycle);
+        self.safety = safety_message(&self.sup, self.cycle, d.last_controller);
+        rec(&mut d.rec, d.safety_topic, d.now_ns, &self.safety);
+        let _ = d.safety_pub.publish(self.safety);
+        let _ = d.stats_pub.publish(LoopStatsMsg::new(
+            self.cycle,
+            self.period_ns,
+            &self.stats.summary(),
+        ));
+        true
+    }
+}
+
+/// The real-time loop: absolute deadlines at the cell's period; the
+/// simulated cell follows real time (every elapsed period, skipped or not).
+fn free_running(
+    core: &mut Core,
+    d: &mut Daemon,
+    cell: &SimCellHandle,
+    period: Duration,
+) -> anyhow::Result<()> {
+    let mut lp = Periodic::new(MonotonicLoopClock, period)?;
+    loop {
+        let tick = lp.wait();
+        core.stats.record(tick.lateness, tick.skipped);
+        cell.sim()
+            .step(period.saturating_mul(u32::try_from(tick.periods()).unwrap_or(u32::MAX)));
+        core.begin();
+        d.now_ns = cell.sim().now().as_nanos();
+        d.sim_control(cell, core.cycle);
+        let heartbeat = d.heartbeat();
+        d.sense(core.cycle, &mut core.faults);
+        let estop = d.estop();
+        core.supervise(d, heartbeat, estop.as_deref());
+        d.command(core.cycle, core.armed(), &mut core.pending);
+        core.publish(d);
+        if core.stopping(d, ipc::termination_requested()) {
+            return Ok(());
+        }
+    }
+}
+
+/// The lockstep loop (`--lockstep`). Cycle `k`: sense and publish every
+/// sample of `k`, decide, publish the safety state of `k` (the controller's
+/// go); wait for the armed controller's `cycle_done` of `k` (a controller
+/// arming meanwhile is told at once, by the safety state of `k` again);
+/// decide on the heartbeats seen; apply the commands; step the cell one
+/// period. Until a controller first arms the cell it holds at cycle 1.
+/// When the armed controller misses `timeout`, or the cell is safe after
+/// having run, the loop goes on at about real time (one period per cycle)
+/// until the controller catches up: a dead controller trips on its
+/// heartbeat deadline, as in real-time mode.
+fn lockstep(
+    core: &mut Core,
+    d: &mut Daemon,
+    cell: &SimCellHandle,
+    period: Duration,
+    timeout: Duration,
+) {
+    let mut lagging = false;
+    let mut ever_armed = false;
+    loop {
+        let cycle_start = Instant::now();
+        core.begin();
+        d.now_ns = cell.sim().now().as_nanos();
+        d.sim_control(cell, core.cycle);
+        d.sense(core.cycle, &mut core.faults);
+        let mut estop = d.estop();
+        let mut heartbeat = d.heartbeat();
+        if core.supervise(d, heartbeat.take(), estop.as_deref()) == Transition::Armed {
+            ever_armed = true;
+        }
+        core.publish(d);
+        let mut deadline = match (core.armed().is_some(), lagging, ever_armed) {
+            (true, false, _) => Some(cycle_start + timeout),
+            (true, true, _) | (false, _, true) => Some(cycle_start + period),
+            (false, _, false) => None,
+        };
+        let mut terminate = false;
+        let mut refreshed = Instant::now();
+        loop {
+            if refreshed.elapsed() >= period {
+                d.refresh_connections();
+                refreshed = Instant::now();
+            }
+            if let Some(c) = core.armed()
+                && d.cycle_done(c, core.cycle)
+            {
+                lagging = false;
+                break;
+            }
+            // An E-stop while waiting ends the wait: the cycle's decision
+            // trips the cell before any command is applied (and a cell
+            // held safe does not arm).
+            estop = d.estop();
+            if estop.is_some() && core.armed().is_some() {
+                break;
+            }
+            if let Some(h) = d.heartbeat() {
+                if core.armed().is_none() {
+                    if core.supervise(d, Some(h), estop.as_deref()) == Transition::Armed {
+                        ever_armed = true;
+                        lagging = false;
+                        core.publish(d);
+                        deadline = Some(Instant::now() + timeout);
+                    }
+                } else {
+                    heartbeat = Some(h);
+                }
+            }
+            if ipc::termination_requested() || core.timed_out() {
+                terminate = true;
+                break;
+            }
+            if deadline.is_some_and(|t| Instant::now() >= t) {
+                lagging = core.armed().is_some();
+                break;
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+        core.supervise(d, heartbeat, estop.as_deref());
+        d.command(core.cycle, core.armed(), &mut core.pending);
+        if core.stopping(d, terminate) {
+            return;
+        }
+        cell.sim().step(period);
     }
 }
 
@@ -587,22 +1277,41 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         }
         None => None,
     };
-    let mut d = Daemon::new(&cell, &ipc, &cell_name, recorder, args.sim_control)?;
+    let lockstep_timeout = if args.lockstep_timeout.is_finite() && args.lockstep_timeout > 0.0 {
+        Duration::from_secs_f64(args.lockstep_timeout)
+    } else {
+        Duration::from_secs(1)
+    };
+    // Free-running, a phase waits up to half a period for its drivers;
+    // in lockstep, up to the lockstep timeout (every command is applied
+    // before the cell steps).
+    let reply_wait = if args.lockstep {
+        lockstep_timeout
+    } else {
+        period / 2
+    };
+    quiet_driver_panics();
+    let mut d = Daemon::new(&cell, &ipc, &cell_name, recorder, args, reply_wait)?;
     let rt_report = rt::apply(RtRequest {
         fifo_priority: args.rt_priority,
         lock_memory: args.lock_memory,
     });
-    let mut sup = Supervisor::new(SupervisorConfig {
+    let sup = Supervisor::new(SupervisorConfig {
         heartbeat_deadline: args.heartbeat_deadline,
     });
-    d.apply_safe_state();
+    d.apply_safe_state(0);
     {
         let mut o = std::io::stdout().lock();
         writeln!(
             o,
-            "hotcell run: cell `{cell_name}`: {} devices, loop {:.0} Hz, heartbeat deadline {} cycles",
+            "hotcell run: cell `{cell_name}`: {} devices, loop {:.0} Hz{}, heartbeat deadline {} cycles",
             cell.inventory().len(),
             1.0 / period.as_secs_f64(),
+            if args.lockstep {
+                " (lockstep with the controller)"
+            } else {
+                ""
+            },
             sup.config().heartbeat_deadline
         )?;
         writeln!(o, "hotcell run: {rt_report}")?;
@@ -612,103 +1321,27 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         )?;
         o.flush()?;
     }
-    let started = Instant::now();
     let stop_after = args
         .duration
         .filter(|s| s.is_finite() && *s > 0.0)
         .map(Duration::from_secs_f64);
-    let mut lp = Periodic::new(MonotonicLoopClock, period)?;
-    let period_ns = u64::try_from(period.as_nanos()).unwrap_or(u64::MAX);
-    let mut stats = LoopStats::new();
-    let mut faults: Vec<FaultMark> = Vec::with_capacity(16);
-    let mut pending: Vec<FaultMark> = Vec::with_capacity(16);
-    let mut safety = safety_message(&sup, 0, 0);
-    // The supervisor counts executed cycles: a tick skipped by an overrun
-    // is counted in the statistics (misses), not as a cycle.
-    let mut cycle: u64 = 0;
-    loop {
-        let tick = lp.wait();
-        cycle += 1;
-        stats.record(tick.lateness, tick.skipped);
-        // Real time → simulated time: every elapsed period, skipped or not.
-        cell.sim()
-            .step(period.saturating_mul(u32::try_from(tick.periods()).unwrap_or(u32::MAX)));
-        faults.clear();
-        faults.append(&mut pending);
-        d.now_ns = cell.sim().now().as_nanos();
-        d.sim_control(&cell);
-        let heartbeat = d.heartbeat();
-        d.sense(cycle, &mut faults);
-        let marks: Vec<Fault<'_>> = faults
-            .iter()
-            .map(|&(stale, i)| {
-                let device = d.names[i].as_str();
-                if stale {
-                    Fault::Stale { device }
-                } else {
-                    Fault::DriverDead { device }
-                }
-            })
-            .collect();
-        let input = CycleInput {
-            heartbeat,
-            estop: false,
-            faults: &marks,
-        };
-        let transition = sup.step(cycle, &input);
-        drop(marks);
-        match transition {
-            Transition::EnteredSafe => d.apply_safe_state(),
-            Transition::Armed => d.arm_drives(&mut pending),
-            Transition::None => {}
-        }
-        if transition != Transition::None {
-            safety = safety_message(&sup, cycle, d.last_controller);
-            rec(&mut d.rec, d.safety_topic, d.now_ns, &safety);
-            let _ = writeln!(
-                std::io::stderr(),
-                "hotcell run: cycle {cycle}: {}",
-                safety.text()
-            );
-        }
-        let armed = match sup.state() {
-            SafetyState::Armed { controller, .. } => Some(*controller),
-            SafetyState::Safe { .. } => None,
-        };
-        d.command(armed, &mut pending);
-        safety.cycle = cycle;
-        if d.safety_pub.publish(safety).is_err() {
-            d.ipc_errors += 1;
-        }
-        if cycle.is_multiple_of(STATS_EVERY)
-            && d.stats_pub
-                .publish(LoopStatsMsg::new(cycle, period_ns, &stats.summary()))
-                .is_err()
-        {
-            d.ipc_errors += 1;
-        }
-        let timed_out = stop_after.is_some_and(|s| started.elapsed() >= s);
-        if ipc::termination_requested() || timed_out {
-            let why = if timed_out {
-                "--duration elapsed"
-            } else {
-                "SIGTERM/SIGINT"
-            };
-            sup.trip(
-                cycle,
-                SafeReason::Shutdown,
-                format!("daemon stopping ({why})"),
-            );
-            d.apply_safe_state();
-            safety = safety_message(&sup, cycle, d.last_controller);
-            rec(&mut d.rec, d.safety_topic, d.now_ns, &safety);
-            let _ = d.safety_pub.publish(safety);
-            let _ = d
-                .stats_pub
-                .publish(LoopStatsMsg::new(cycle, period_ns, &stats.summary()));
-            break;
-        }
+    let mut core = Core {
+        safety: safety_message(&sup, 0, 0),
+        sup,
+        stats: LoopStats::new(),
+        faults: Vec::with_capacity(16),
+        pending: Vec::with_capacity(16),
+        cycle: 0,
+        period_ns: u64::try_from(period.as_nanos()).unwrap_or(u64::MAX),
+        started: Instant::now(),
+        stop_after,
+    };
+    if args.lockstep {
+        lockstep(&mut core, &mut d, &cell, period, lockstep_timeout);
+    } else {
+        free_running(&mut core, &mut d, &cell, period)?;
     }
+    let (cycle, stats) = (core.cycle, &core.stats);
     let s = stats.summary();
     if let Some(r) = d.rec.take() {
         let dropped = r.dropped();
@@ -812,4 +1445,78 @@ pub(crate) fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
         sf.text()
     )?;
     Ok(ExitCode::SUCCESS)
+}
+
+/// `hotcell estop [--reset]`: sends the console's E-stop request on
+/// `daemon/estop` until the daemon has run two more cycles (the request is
+/// idempotent), then prints the safety state.
+pub(crate) fn estop(args: &EStopArgs) -> anyhow::Result<ExitCode> {
+    let name = match &args.name {
+        Some(n) => n.clone(),
+        None => match config::load(&args.config) {
+            Ok(c) => c.name().to_owned(),
+            Err(e) => {
+                let _ = writeln!(std::io::stderr(), "error: {e}");
+                return Ok(ExitCode::from(BAD_CONFIG));
+            }
+        },
+    };
+    let ipc = Ipc::new(false).context("starting iceoryx2")?;
+    let request = ipc.publisher::<EStopMsg>(&ipc::service_name(&name, "daemon", "estop")?)?;
+    let safety_sub =
+        ipc.subscriber::<SafetyStateMsg>(&ipc::service_name(&name, "daemon", "safety")?)?;
+    let timeout = Duration::from_secs_f64(if args.timeout.is_finite() && args.timeout > 0.0 {
+        args.timeout
+    } else {
+        2.0
+    });
+    let op = if args.reset {
+        ESTOP_RESET
+    } else {
+        ESTOP_ENGAGE
+    };
+    let started = Instant::now();
+    let (mut first, mut newest) = (None::<u64>, None::<SafetyStateMsg>);
+    let mut sequence = 0;
+    while started.elapsed() < timeout {
+        sequence += 1;
+        request.publish(EStopMsg::new(sequence, op))?;
+        if let Some(m) = safety_sub.latest()? {
+            first.get_or_insert(m.cycle);
+            newest = Some(m);
+        }
+        if let (Some(f), Some(n)) = (first, newest)
+            && n.cycle >= f + 2
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    let what = if args.reset { "released" } else { "engaged" };
+    let mut o = std::io::stdout().lock();
+    match (first, newest) {
+        (Some(f), Some(n)) if n.cycle >= f + 2 => {
+            let state = if n.state == SAFETY_ARMED {
+                "ARMED"
+            } else {
+                "SAFE"
+            };
+            let reason = SafeReason::from_code(n.reason).map_or("-", SafeReason::as_str);
+            writeln!(
+                o,
+                "{name}: console E-stop {what}; safety: {state} (reason {reason}, cycle {}): {}",
+                n.cycle,
+                n.text()
+            )?;
+            Ok(ExitCode::SUCCESS)
+        }
+        _ => {
+            writeln!(
+                o,
+                "{name}: console E-stop request sent, but no daemon confirmed within {:.1} s (is `hotcell run` running?)",
+                timeout.as_secs_f64()
+            )?;
+            Ok(ExitCode::FAILURE)
+        }
+    }
 }

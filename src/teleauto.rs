@@ -47,22 +47,96 @@ fn invalid(what: &'static str, reason: impl Into<String>) -> TelecollabError {
     }
 }
 
-fn ctl_err(e: &TeleautoError) -> TelecollabError {
-    invalid("teleautonomy controller", e.to_string())
+/// The controller's error as the experiment's, the controller's error kept
+/// as the source ([`TelecollabError::Teleauto`]).
+fn ctl_err(e: TeleautoError) -> TelecollabError {
+    TelecollabError::Teleauto(e)
 }
 
-/// An arm of joint drives (CAN drives, say) failing during the cut: its
-/// message with the whole source chain.
-impl<E: hotcell_hal::Error + 'static> From<ServoArmError<E>> for TelecollabError {
+/// An arm of joint drives (CAN drives, say) failing during the cut: the
+/// drives' error as the source ([`TelecollabError::ArmDrives`]), its whole
+/// chain kept.
+impl<E: hotcell_hal::Error + Send + Sync + 'static> From<ServoArmError<E>> for TelecollabError {
     fn from(e: ServoArmError<E>) -> Self {
-        let mut reason = e.to_string();
-        let mut src = core::error::Error::source(&e);
-        while let Some(s) = src {
-            reason.push_str(": ");
-            reason.push_str(&s.to_string());
-            src = s.source();
+        Self::ArmDrives {
+            kind: hotcell_hal::Error::kind(&e),
+            source: Box::new(e),
         }
-        invalid("arm drives", reason)
+    }
+}
+
+#[cfg(test)]
+mod error_chain_tests {
+    use core::error::Error as _;
+
+    use hotcell_hal::ErrorKind;
+
+    use super::*;
+
+    fn chain(e: &dyn core::error::Error) -> Vec<String> {
+        let mut out = vec![e.to_string()];
+        let mut s = e.source();
+        while let Some(x) = s {
+            out.push(x.to_string());
+            s = x.source();
+        }
+        out
+    }
+
+    #[derive(Debug)]
+    struct Link(&'static str, Option<Box<Link>>);
+
+    impl core::fmt::Display for Link {
+        fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+            f.write_str(self.0)
+        }
+    }
+
+    impl core::error::Error for Link {
+        fn source(&self) -> Option<&(dyn core::error::Error + 'static)> {
+            self.1
+                .as_deref()
+                .map(|s| s as &(dyn core::error::Error + 'static))
+        }
+    }
+
+    #[test]
+    fn controller_errors_keep_kind_and_source_chain() {
+        let inner = Link(
+            "drive 3: following error",
+            Some(Box::new(Link("bus off", None))),
+        );
+        let e = TeleautoError::Device {
+            device: "arm",
+            kind: ErrorKind::Disconnected,
+            source: Box::new(inner),
+        };
+        let t = ctl_err(e);
+        assert_eq!(t.kind(), ErrorKind::Disconnected);
+        assert!(matches!(t, TelecollabError::Teleauto(_)));
+        let c = chain(&t);
+        assert_eq!(
+            c,
+            [
+                "teleautonomy controller",
+                "arm: disconnected",
+                "drive 3: following error",
+                "bus off"
+            ]
+            .map(str::to_owned)
+            .to_vec(),
+            "{c:?}"
+        );
+        let e = TeleautoError::InvalidParameter {
+            what: "cut speed",
+            reason: "must be > 0".into(),
+        };
+        let t = ctl_err(e);
+        assert_eq!(t.kind(), ErrorKind::InvalidCommand);
+        assert_eq!(
+            t.source().map(ToString::to_string).as_deref(),
+            Some("cut speed: must be > 0")
+        );
     }
 }
 
@@ -109,7 +183,7 @@ pub fn world_pipe(handle: &SimCellHandle, name: &str) -> Result<PipeModel, Telec
         Unit::new_normalize(world_from_pipe.rotation * Vector3::z()),
         radius,
     )
-    .map_err(|e| ctl_err(&e))
+    .map_err(ctl_err)
 }
 
 impl PipeSource for GroundTruthPipe {
@@ -125,20 +199,23 @@ impl PipeSource for GroundTruthPipe {
             Unit::new_normalize(base_from_world.rotation * w.axis.into_inner()),
             w.radius,
         )
-        .map_err(|e| ctl_err(&e))
+        .map_err(ctl_err)
     }
 }
 
 /// The pipe as perceived: the structured-light measurement `hotcell
-/// measure` makes ([`crate::measure::measure_pipe`]: the sensor aimed at
-/// the config's nominal pipe, a frame grabbed on the cut's own cell, the
-/// cylinder fitted through the base-frame chain), handed to the controller
-/// by the perceptual agent [`agents::pipe_model`]. Nothing of the scene's
-/// ground truth reaches the model.
+/// measure` makes on the cut's own cell, the cylinder fitted through the
+/// base-frame chain and handed to the controller by the perceptual agent
+/// [`agents::pipe_model`]. By default ([`crate::measure::measure_pipe`])
+/// inspection: the sensor's pan/tilt scan from its current direction until
+/// a cylinder of plausible radius is seen, re-centred and measured —
+/// nothing of the scene's ground truth nor of the config's pipe pose
+/// reaches the model. With `[inspection] perceived_pipe = "aim"`
+/// ([`crate::measure::aim_and_measure_pipe`]) the sensor is aimed at the
+/// config's nominal pipe pose instead.
 #[derive(Debug, Clone)]
 pub struct PerceivedPipe {
-    /// The cell's config (sensors, mounts, the nominal pipe the sensor is
-    /// aimed at).
+    /// The cell's config (sensors and their mounts).
     pub config: CellConfig,
     /// The structured-light sensor; `None`: the one that fits best.
     pub sensor: Option<String>,
@@ -150,9 +227,19 @@ impl PipeSource for PerceivedPipe {
         handle: &SimCellHandle,
         world_from_base: &Isometry3<f64>,
     ) -> Result<PipeModel, TelecollabError> {
-        let r = crate::measure::measure_pipe(&self.config, handle, self.sensor.as_deref())
-            .map_err(|e| invalid("perceived pipe", format!("{e:#}")))?;
-        let m = agents::pipe_model(&r.measurement).map_err(|e| ctl_err(&e))?;
+        let aim = self
+            .config
+            .inspection
+            .as_ref()
+            .and_then(|i| i.get_ref().perceived_pipe)
+            == Some(crate::config::PerceivedPipeLocate::Aim);
+        let r = if aim {
+            crate::measure::aim_and_measure_pipe(&self.config, handle, self.sensor.as_deref())
+        } else {
+            crate::measure::measure_pipe(&self.config, handle, self.sensor.as_deref())
+        }
+        .map_err(|e| invalid("perceived pipe", format!("{e:#}")))?;
+        let m = agents::pipe_model(&r.measurement).map_err(ctl_err)?;
         // The measurement's base frame (the config's first arm) into the
         // cut's.
         let to_cut = world_from_base.inverse() * r.world_from_base;
@@ -161,7 +248,7 @@ impl PipeSource for PerceivedPipe {
             Unit::new_normalize(to_cut.rotation * m.axis.into_inner()),
             m.radius,
         )
-        .map_err(|e| ctl_err(&e))
+        .map_err(ctl_err)
     }
 }
 
@@ -231,6 +318,12 @@ pub struct CutParams {
     pub max_seconds: f64,
     /// Faults.
     pub faults: CutFaults,
+    /// Obstacle points (world frame) handed to teleautonomy's
+    /// avoid_obstacle (perception's obstacle agent's output); empty: none.
+    pub obstacles: Vec<nalgebra::Point3<f64>>,
+    /// Record the controller's run at the HAL boundary (`hotcell demo
+    /// --record`; [`crate::replay`]).
+    pub record: Option<crate::replay::CutRecorder>,
 }
 
 impl Default for CutParams {
@@ -254,6 +347,8 @@ impl Default for CutParams {
             update_rate: 10.0,
             max_seconds: 120.0,
             faults: CutFaults::default(),
+            obstacles: Vec::new(),
+            record: None,
         }
     }
 }
@@ -270,7 +365,8 @@ pub struct CutSample {
     /// Whether the arm was held, and why.
     pub hold: Hold,
     /// Active schemas as bits: teleoperation 1, move_forward 2,
-    /// stay_on_path 4, align_tool 8, tool_offset 16, escape 32.
+    /// stay_on_path 4, align_tool 8, tool_offset 16, escape 32,
+    /// avoid_obstacle 64.
     pub active: u8,
     /// Deviation from the ideal path, m.
     pub deviation: f64,
@@ -337,6 +433,7 @@ fn bits(a: &hotcell_controllers::teleauto::Active) -> u8 {
         | u8::from(a.align_tool) << 3
         | u8::from(a.tool_offset) << 4
         | u8::from(a.escape) << 5
+        | u8::from(a.avoid_obstacle) << 6
 }
 
 /// Runs the cut on a fresh cell of `config`, the controller commanding the
@@ -453,7 +550,7 @@ where
         offset,
         axle_along_axis: y0.dot(&k) >= 0.0,
     };
-    let ideal = generate_tool_path(&wp, &spec_world).map_err(|e| ctl_err(&e))?;
+    let ideal = generate_tool_path(&wp, &spec_world).map_err(ctl_err)?;
     let base_pipe = source.pipe_model(handle, &world_from_base)?;
     let base_from_world = world_from_base.inverse();
     let model_axis = world_from_base.rotation * base_pipe.axis.into_inner();
@@ -465,7 +562,11 @@ where
         },
         cut: CutSpec {
             start_direction: base_from_world.rotation * start_dir,
-            axle_along_axis: (base_from_world.rotation * y0).dot(&base_pipe.axis) >= 0.0,
+            // The same physical axle direction as the ideal's: the
+            // model's axis is the pipe's or its opposite (well
+            // conditioned), whereas re-deciding from the tool's y would
+            // flip the saw when y is nearly square to the axis.
+            axle_along_axis: spec_world.axle_along_axis == (model_axis.dot(&k) >= 0.0),
             // The cut is specified on the pipe (station from its centre,
             // sweep about `k`); the controller's model has its own axis
             // point and may have its axis the other way round (a fitted
@@ -485,11 +586,29 @@ where
         seed: config.seed(),
         ..TeleautoConfig::default()
     };
-    let mut ctl =
-        TeleautoController::<DOF>::try_new(ctl_cfg, &chain, &limits).map_err(|e| ctl_err(&e))?;
+    let mut ctl = TeleautoController::<DOF>::try_new(ctl_cfg, &chain, &limits).map_err(ctl_err)?;
     if driver == Driver::Teleautonomy {
-        ctl.set_pipe(&base_pipe).map_err(|e| ctl_err(&e))?;
+        ctl.set_pipe(&base_pipe).map_err(ctl_err)?;
+        let base_obstacles: Vec<nalgebra::Point3<f64>> = params
+            .obstacles
+            .iter()
+            .map(|o| base_from_world * o)
+            .collect();
+        ctl.set_obstacles(&base_obstacles);
     }
+    let tape = match &params.record {
+        Some(r) => Some(
+            r.begin(
+                &ctl_cfg,
+                &chain,
+                (driver == Driver::Teleautonomy).then_some(&base_pipe),
+                &*arm,
+                &sensor,
+            )
+            .map_err(|e| invalid("recording", e.to_string()))?,
+        ),
+        None => None,
+    };
     let mut rng = device_rng(config.seed(), "manual-operator-vision");
     let mut seen: VecDeque<(f64, Isometry3<f64>)> = VecDeque::new();
     let mut next_update = 0.0;
@@ -582,9 +701,11 @@ where
             )));
         }
         let master = sim.operator_master_command();
-        let r = ctl
-            .tick(&mut *arm, &mut sensor, &master)
-            .map_err(|e| ctl_err(&e))?;
+        let r = match &tape {
+            Some(t) => t.tick(&mut ctl, &mut *arm, &mut sensor, &master, sim.now()),
+            None => ctl.tick(&mut *arm, &mut sensor, &master),
+        }
+        .map_err(ctl_err)?;
         let s = ideal.nearest(&p);
         let desired = ideal.orientation(s);
         let rot = truth.rotation.to_rotation_matrix();

@@ -44,7 +44,7 @@ use hotcell_controllers::cobot::teleop::{
     Anchor, TeleopConfig, TeleopController, TeleopError, TeleopMap,
 };
 use hotcell_controllers::cobot::{CobotConfig, CobotController, CobotError, Guidance, TickReport};
-use hotcell_controllers::teleauto::RateConfig;
+use hotcell_controllers::teleauto::{RateConfig, TeleautoError};
 use hotcell_hal::force::{ForceSensorBias, Wrench};
 use hotcell_hal::monitor::Monitored;
 use hotcell_hal::servo::Arm;
@@ -98,6 +98,20 @@ pub enum TelecollabError {
         /// Ticks without a slip report.
         unreported_ticks: usize,
     },
+    /// The teleautonomy controller (its path generation, pipe model or
+    /// tick) refused or stopped.
+    #[error("teleautonomy controller")]
+    Teleauto(#[from] TeleautoError),
+    /// The arm's joint drives (a driver-backed arm, CAN drives, say)
+    /// failed during a run.
+    #[error("arm drives: {kind}")]
+    ArmDrives {
+        /// The drives' error kind.
+        kind: ErrorKind,
+        /// The drives' error, with its own source chain.
+        #[source]
+        source: Box<dyn core::error::Error + Send + Sync>,
+    },
     /// A parameter of the experiment is unusable.
     #[error("{what}: {reason}")]
     Invalid {
@@ -121,6 +135,8 @@ impl TelecollabError {
             Self::Cobot(e) => e.kind(),
             Self::Guidance(_) => ErrorKind::InvalidCommand,
             Self::Teleop(e) => e.kind(),
+            Self::Teleauto(e) => e.kind(),
+            Self::ArmDrives { kind, .. } => *kind,
         }
     }
 }
@@ -199,6 +215,39 @@ impl SlipTally {
     }
 }
 
+/// The cobot controller's config and the cobot's initial pose, from the
+/// cell config alone (what [`CobotRig::new`] builds its controller with).
+///
+/// # Errors
+/// [`TelecollabError::Missing`] without a simulated cobot; the config's
+/// value errors, located.
+pub fn cobot_controller(
+    config: &CellConfig,
+) -> Result<(CobotConfig, Isometry3<f64>), TelecollabError> {
+    let cobot = config
+        .cobot
+        .as_ref()
+        .ok_or(TelecollabError::Missing { what: "[cobot]" })?
+        .get_ref();
+    let CobotBackend::Sim(params) = *cobot.backend.get_ref() else {
+        return Err(TelecollabError::Missing {
+            what: "a simulated [cobot]",
+        });
+    };
+    let loc = |e: ValueError| config.locate(e);
+    let geometry = cobot.geometry().map_err(loc)?;
+    let steering = cobot.steering_limits().map_err(loc)?;
+    let cylinder_limits = cobot.cylinder_limits().map_err(loc)?;
+    let ctl_config = CobotConfig {
+        geometry,
+        cvt: CvtConfig::from_limits(params.cylinder_radius, &steering, &cylinder_limits),
+        admittance: cobot.admittance().map_err(loc)?,
+        max_stale_ticks: 5,
+    };
+    let home = cobot.initial_pose().map_err(loc)?;
+    Ok((ctl_config, home))
+}
+
 /// The simulated cell with the cobot controller wired to it.
 pub struct CobotRig {
     handle: SimCellHandle,
@@ -210,6 +259,23 @@ pub struct CobotRig {
     home: Isometry3<f64>,
     blade_radius: f64,
     slip: SlipTally,
+    tape: Option<crate::replay::CobotTape>,
+    pending: Option<PendingTape>,
+}
+
+/// A recording asked for ([`CobotRig::record`]) and not yet begun: it
+/// begins when the experiment knows its guidance ([`CobotRig::start_tape`]).
+#[derive(Debug, Clone)]
+struct PendingTape {
+    tape: hotcell_runtime::replay::Tape,
+    name: String,
+    config_text: String,
+    config_file: String,
+    seed: u64,
+}
+
+fn recording_error(e: &hotcell_runtime::replay::TapeError) -> TelecollabError {
+    invalid("recording", e.to_string())
 }
 
 impl core::fmt::Debug for CobotRig {
@@ -235,22 +301,9 @@ impl CobotRig {
             .as_ref()
             .ok_or(TelecollabError::Missing { what: "[cobot]" })?
             .get_ref();
-        let CobotBackend::Sim(params) = *cobot.backend.get_ref() else {
-            return Err(TelecollabError::Missing {
-                what: "a simulated [cobot]",
-            });
-        };
         let loc = |e: ValueError| config.locate(e);
-        let geometry = cobot.geometry().map_err(loc)?;
-        let steering = cobot.steering_limits().map_err(loc)?;
-        let cylinder_limits = cobot.cylinder_limits().map_err(loc)?;
-        let ctl_config = CobotConfig {
-            geometry: geometry.clone(),
-            cvt: CvtConfig::from_limits(params.cylinder_radius, &steering, &cylinder_limits),
-            admittance: cobot.admittance().map_err(loc)?,
-            max_stale_ticks: 5,
-        };
-        let home = cobot.initial_pose().map_err(loc)?;
+        let (ctl_config, home) = cobot_controller(config)?;
+        let geometry = ctl_config.geometry.clone();
         let ctl = CobotController::new(ctl_config, home)?;
         let sim = handle.sim();
         let names = cobot.wheel_names().map_err(loc)?;
@@ -297,7 +350,64 @@ impl CobotRig {
             home,
             blade_radius,
             slip: SlipTally::default(),
+            tape: None,
+            pending: None,
         })
+    }
+
+    /// Records the rig's controller as tape run `name` (`config`: the cell
+    /// config's text, file name and seed, from which `hotcell replay`
+    /// rebuilds the controller with [`cobot_controller`]) from the
+    /// experiment's first tick: the experiment ([`sphere_exploration`],
+    /// [`approach`], [`arm_teleop_approach`]) puts its guidance on the tape
+    /// ([`Self::start_tape`]). A tick in the other mode (guided on a free
+    /// run or free on a guided one) ends the recording.
+    ///
+    /// # Errors
+    /// [`hotcell_runtime::replay::TapeError::Name`] for a bad run name.
+    pub fn record(
+        &mut self,
+        tape: &hotcell_runtime::replay::Tape,
+        name: &str,
+        config: (&str, &str, u64),
+    ) -> Result<(), hotcell_runtime::replay::TapeError> {
+        hotcell_runtime::replay::check_name(name)?;
+        self.pending = Some(PendingTape {
+            tape: tape.clone(),
+            name: name.to_owned(),
+            config_text: config.0.to_owned(),
+            config_file: config.1.to_owned(),
+            seed: config.2,
+        });
+        Ok(())
+    }
+
+    /// Begins the recording asked for by [`Self::record`] (if any), guided
+    /// by `guidance` (`None`: free mode).
+    ///
+    /// # Errors
+    /// [`TelecollabError::Invalid`] when the tape refuses the run.
+    pub fn start_tape(
+        &mut self,
+        guidance: Option<&crate::replay::RecordedGuidance>,
+    ) -> Result<(), TelecollabError> {
+        let Some(p) = self.pending.take() else {
+            return Ok(());
+        };
+        self.tape = Some(
+            crate::replay::CobotTape::begin(
+                &p.tape,
+                &p.name,
+                (&p.config_text, &p.config_file, p.seed),
+                DT,
+                guidance,
+                &self.wheels,
+                &self.cylinder,
+                &self.sensor,
+            )
+            .map_err(|e| recording_error(&e))?,
+        );
+        Ok(())
     }
 
     /// The simulated cell.
@@ -330,17 +440,34 @@ impl CobotRig {
     /// # Errors
     /// The controller's.
     pub fn tick(&mut self, guidance: Option<&Guidance<'_>>) -> Result<TickReport, CobotError> {
-        let r = match guidance {
-            Some(g) => self.ctl.tick_guided(
+        if self
+            .tape
+            .as_ref()
+            .is_some_and(|t| t.guided() != guidance.is_some())
+        {
+            self.tape = None;
+        }
+        let r = match (&self.tape, guidance) {
+            (Some(t), g) => t.tick(
+                &mut self.ctl,
+                &mut self.wheels,
+                &mut self.cylinder,
+                &mut self.sensor,
+                DT,
+                g,
+                self.handle.sim().now(),
+            ),
+            (None, Some(g)) => self.ctl.tick_guided(
                 &mut self.wheels,
                 &mut self.cylinder,
                 &mut self.sensor,
                 DT,
                 g,
             ),
-            None => self
-                .ctl
-                .tick(&mut self.wheels, &mut self.cylinder, &mut self.sensor, DT),
+            (None, None) => {
+                self.ctl
+                    .tick(&mut self.wheels, &mut self.cylinder, &mut self.sensor, DT)
+            }
         };
         self.handle.sim().step(DT);
         if let Ok(report) = &r {
@@ -518,6 +645,11 @@ pub fn sphere_exploration(
         fixtures: &[],
         config: GuidanceConfig::default(),
     };
+    rig.start_tape(Some(&crate::replay::RecordedGuidance {
+        sphere: Some(surface),
+        saw: None,
+        config: guidance.config,
+    }))?;
     let target = |t: f64| {
         let swing = params.swing * (params.swing_rate * t).sin();
         let phi = params.precession * t
@@ -997,6 +1129,12 @@ pub fn approach(
         },
     };
     let g = guided.then_some(&guidance);
+    let recorded = crate::replay::RecordedGuidance {
+        sphere: None,
+        saw: Some(fixture),
+        config: guidance.config,
+    };
+    rig.start_tape(guided.then_some(&recorded))?;
     let axis = fixture.tunnel.axis();
     let seed = if axis.normalize().z.abs() < 0.9 {
         Vector3::z()
@@ -1143,6 +1281,55 @@ impl TeleopRig {
             chain,
             limits,
         })
+    }
+
+    /// Records the teleoperation (cobot and arm controllers) as tape run
+    /// `name`, as [`CobotRig::record`].
+    ///
+    /// # Errors
+    /// As [`CobotRig::record`].
+    pub fn record(
+        &mut self,
+        tape: &hotcell_runtime::replay::Tape,
+        name: &str,
+        config: (&str, &str, u64),
+    ) -> Result<(), hotcell_runtime::replay::TapeError> {
+        self.cobot.record(tape, name, config)
+    }
+
+    /// Begins the recording asked for by [`Self::record`] (if any) of the
+    /// teleoperation loop `config` anchored at `anchor`, guided by
+    /// `guidance` (`None`: free mode).
+    fn start_tape(
+        &mut self,
+        guidance: Option<&crate::replay::RecordedGuidance>,
+        config: &TeleopConfig,
+        anchor: &Anchor,
+    ) -> Result<(), TelecollabError> {
+        let c = &mut self.cobot;
+        let Some(p) = c.pending.take() else {
+            return Ok(());
+        };
+        c.tape = Some(
+            crate::replay::CobotTape::begin_teleop(
+                &p.tape,
+                &p.name,
+                (&p.config_text, &p.config_file, p.seed),
+                DT,
+                guidance,
+                crate::replay::TeleopArm {
+                    config,
+                    anchor,
+                    chain: &self.chain,
+                    arm: &self.arm,
+                },
+                &c.wheels,
+                &c.cylinder,
+                &c.sensor,
+            )
+            .map_err(|e| recording_error(&e))?,
+        );
+        Ok(())
     }
 
     /// The hand controller's rig.
@@ -1415,20 +1602,23 @@ pub fn arm_teleop_approach(
         },
     };
     let g = guided.then_some(&guidance);
-    let mut teleop = TeleopController::<ARM_DOF>::try_new(
-        TeleopConfig {
-            map: spec.map,
-            rate: RateConfig {
-                max_linear: 0.6,
-                max_angular: 2.0,
-                ..RateConfig::default()
-            },
-            position_gain: 10.0,
+    let teleop_config = TeleopConfig {
+        map: spec.map,
+        rate: RateConfig {
+            max_linear: 0.6,
+            max_angular: 2.0,
+            ..RateConfig::default()
         },
-        &rig.chain,
-        &rig.limits,
-    )?;
+        position_gain: 10.0,
+    };
+    let mut teleop = TeleopController::<ARM_DOF>::try_new(teleop_config, &rig.chain, &rig.limits)?;
     teleop.set_anchor(spec.anchor);
+    let recorded = crate::replay::RecordedGuidance {
+        sphere: None,
+        saw: Some(fixture),
+        config: guidance.config,
+    };
+    rig.start_tape(guided.then_some(&recorded), &teleop_config, &spec.anchor)?;
     let axis = fixture.tunnel.axis();
     let seed = if axis.normalize().z.abs() < 0.9 {
         Vector3::z()
@@ -1456,15 +1646,28 @@ pub fn arm_teleop_approach(
             params,
         ));
         let c = &mut rig.cobot;
-        let r = teleop.tick(
-            &mut c.ctl,
-            &mut c.wheels,
-            &mut c.cylinder,
-            &mut c.sensor,
-            &mut rig.arm,
-            DT,
-            g,
-        );
+        let r = match &c.tape {
+            Some(t) => t.tick_teleop(
+                &mut teleop,
+                &mut c.ctl,
+                &mut c.wheels,
+                &mut c.cylinder,
+                &mut c.sensor,
+                &mut rig.arm,
+                DT,
+                g,
+                c.handle.sim().now(),
+            ),
+            None => teleop.tick(
+                &mut c.ctl,
+                &mut c.wheels,
+                &mut c.cylinder,
+                &mut c.sensor,
+                &mut rig.arm,
+                DT,
+                g,
+            ),
+        };
         c.handle.sim().step(DT);
         let r = r?;
         c.slip.record(&r.cobot);

@@ -58,18 +58,54 @@ fn selftest_with_an_injected_fault_fails_and_names_the_device() {
 fn check_and_devices() {
     let o = hotcell(&["check", "config/sim-cell.toml"]);
     assert!(o.status.success(), "{}", text(&o));
-    assert!(text(&o).contains("ok: sim-cell: 25 devices"));
+    assert!(text(&o).contains("ok: sim-cell: 26 devices"));
     let o = hotcell(&["check", "config/example-real-cell.toml"]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(
-        text(&o).contains("ok: example-real-cell: 25 devices (20 with real backends"),
+        text(&o).contains("ok: example-real-cell: 26 devices (21 with real backends"),
         "{}",
         text(&o)
     );
     let o = hotcell(&["devices", "config/sim-cell.toml"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
-    assert_eq!(t.lines().filter(|l| l.ends_with(" ok")).count(), 25, "{t}");
+    assert_eq!(t.lines().filter(|l| l.ends_with(" ok")).count(), 26, "{t}");
+    let master = t.lines().find(|l| l.starts_with("master ")).unwrap();
+    assert!(
+        master.contains("operator-input") && master.contains(" sim "),
+        "{master}"
+    );
+    let o = hotcell(&["devices", "config/example-real-cell.toml"]);
+    let t = text(&o);
+    let sm = t.lines().find(|l| l.starts_with("spacemouse ")).unwrap();
+    assert!(
+        sm.contains("operator-input") && sm.contains("evdev"),
+        "{sm}"
+    );
+}
+
+#[test]
+fn a_faulted_operator_input_shows_in_devices_and_a_bad_one_names_its_field() {
+    let p = temp_config(
+        "master-fault.toml",
+        "[[fault]]\ndevice = \"master\"\nkind = \"disconnect\"\nat = 0.0\n",
+    );
+    let o = hotcell(&["devices", p.to_str().unwrap()]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    let master = t.lines().find(|l| l.starts_with("master ")).unwrap();
+    assert!(master.ends_with("disconnected"), "{master}");
+    let p = temp_config(
+        "master-bad.toml",
+        "[[operator_input]]\nname = \"stick\"\nbackend = { kind = \"evdev\", device = \"joystick\", deadband = 1.5 }\n",
+    );
+    let o = hotcell(&["check", p.to_str().unwrap()]);
+    let t = text(&o);
+    assert_eq!(o.status.code(), Some(2), "{t}");
+    assert!(
+        t.contains("operator_input `stick`: evdev backend") && t.contains("deadband"),
+        "{t}"
+    );
 }
 
 #[test]
@@ -354,6 +390,75 @@ fn demo_writes_metrics_and_report_deterministically() {
         let s = std::fs::read_to_string(base.join("a").join(svg)).unwrap();
         assert!(s.starts_with("<svg") && s.contains("<polyline"), "{svg}");
     }
+
+    // The behaviour activation and state timelines: a lane per schema in
+    // each, linked from the report; escape (schema and state) and the
+    // dropout hold show in the faults run's.
+    let lane = |svg: &str, id: &str| -> Option<usize> {
+        let start = svg.find(&format!("<g data-lane=\"{id}\">"))?;
+        let end = start + svg[start..].find("</g>")?;
+        Some(svg[start..end].matches("<rect").count())
+    };
+    let mut timelines = std::collections::BTreeMap::new();
+    for name in [
+        "teleauto_timeline.svg",
+        "teleauto_faults_timeline.svg",
+        "manual_timeline.svg",
+    ] {
+        assert!(report.contains(name), "{name} not in the report");
+        let s = std::fs::read_to_string(base.join("a").join(name)).unwrap();
+        assert!(
+            s.starts_with("<svg") && s.trim_end().ends_with("</svg>"),
+            "{name}"
+        );
+        for id in [
+            "teleoperation",
+            "move_forward",
+            "stay_on_path",
+            "align_tool",
+            "tool_offset",
+            "escape",
+            "state:move_to_goal",
+            "state:apply_tool",
+            "state:escape",
+            "hold:dropout",
+        ] {
+            assert!(lane(&s, id).is_some(), "{name}: no lane {id}");
+        }
+        timelines.insert(name, s);
+    }
+    let faults = &timelines["teleauto_faults_timeline.svg"];
+    for id in ["escape", "state:escape", "hold:dropout", "move_forward"] {
+        assert!(lane(faults, id) > Some(0), "faults timeline: {id} never on");
+    }
+    let manual = &timelines["manual_timeline.svg"];
+    assert!(lane(manual, "teleoperation") > Some(0));
+    assert_eq!(lane(manual, "move_forward"), Some(0));
+    assert!(lane(manual, "state:manual") > Some(0));
+
+    // Simulated time per phase in metrics.json; wall time beside it.
+    for phase in ["telecollaboration", "teleautonomy"] {
+        assert!(num(&m["simulated_s"], phase) > 0.0, "{phase}");
+    }
+    let timing: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(base.join("a/timing.json")).unwrap())
+            .unwrap();
+    let phases = timing["phases"].as_array().unwrap();
+    for name in [
+        "telecollaboration",
+        "teleautonomy",
+        "teleautonomy.teleautonomy",
+    ] {
+        let p = phases.iter().find(|p| p["name"] == name).unwrap();
+        let (sim, wall, rtf) = (
+            num(p, "simulated_s"),
+            num(p, "wall_s"),
+            num(p, "real_time_factor"),
+        );
+        assert!(sim > 0.0 && wall > 0.0, "{p}");
+        assert!((rtf - sim / wall).abs() <= 1e-9 * rtf, "{p}");
+    }
+    assert!(t.contains("timing: teleautonomy: simulated "), "{t}");
     let _ = std::fs::remove_dir_all(&base);
 }
 
@@ -408,7 +513,10 @@ fn check_measurement(
         "axis off by {across} m (σ {sp})"
     );
     assert!(angle <= 3.0 * sd + q, "axis tilted by {angle} rad (σ {sd})");
-    assert!(v["points_used"].as_u64().unwrap() >= 100, "{t}");
+    // The scan's view of the thinner, turned pipe triangulates ≈ 110 dots
+    // (the aimed view of the reference pipe ≈ 190); the fit's σ carries the
+    // count, the bound only refuses a starved fit.
+    assert!(v["points_used"].as_u64().unwrap() >= 60, "{t}");
     for k in ["grid_image", "range_image", "range_csv"] {
         let path = std::path::PathBuf::from(v[k].as_str().unwrap());
         assert!(std::fs::metadata(&path).unwrap().len() > 1000, "{k}");

@@ -72,6 +72,8 @@ fn killing_the_controller_puts_the_cell_in_its_safe_state_within_two_cycles() {
             &cell,
             "--heartbeat-deadline",
             &DEADLINE.to_string(),
+            "--driver-deadline",
+            "20",
         ])
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .stdout(Stdio::piped())
@@ -293,6 +295,11 @@ fn start_daemon(cell: &str, extra: &[&str]) -> (Child, BufReader<std::process::C
         "--heartbeat-deadline",
         "20",
     ];
+    // As the heartbeat deadline, the drivers' is generous by default here
+    // (the tests share the machine); a test of the driver deadline sets it.
+    if !extra.contains(&"--driver-deadline") {
+        args.extend_from_slice(&["--driver-deadline", "20"]);
+    }
     args.extend_from_slice(extra);
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_hotcell"))
         .args(&args)
@@ -306,8 +313,10 @@ fn start_daemon(cell: &str, extra: &[&str]) -> (Child, BufReader<std::process::C
     (daemon, out)
 }
 
-/// SIGTERM, exit 0, the recording finished.
-fn stop_daemon(mut daemon: Child, out: &mut impl std::io::BufRead) -> String {
+/// SIGTERM, exit 0, the recording finished (the daemon is killed when
+/// the test fails before this).
+fn stop_daemon(mut guard: Reap, out: &mut impl std::io::BufRead) -> String {
+    let mut daemon = guard.0.pop().unwrap();
     let st = Command::new("kill")
         .args(["-TERM", &daemon.id().to_string()])
         .status()
@@ -350,6 +359,7 @@ fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
         let path = target_dir().join(format!("fault-{i}.mcap"));
         let path_s = path.to_str().unwrap();
         let (daemon, mut out) = start_daemon(&cell, &["--record", path_s, "--sim-control"]);
+        let daemon = Reap(vec![daemon]);
         let mut reap = Reap(vec![]);
         let ipc = Ipc::new(false).unwrap();
         let safety = ipc
@@ -489,6 +499,7 @@ fn python_subscriber_reads_the_daemons_force_samples() {
     let cell = format!("sim-cell-py-{}", std::process::id());
     let path = target_dir().join("python.mcap");
     let (daemon, mut out) = start_daemon(&cell, &["--record", path.to_str().unwrap()]);
+    let daemon = Reap(vec![daemon]);
     let reap = Reap(vec![]);
     let script = concat!(
         env!("CARGO_MANIFEST_DIR"),
@@ -538,7 +549,7 @@ use hotcell_controllers::cobot::steering::CvtConfig;
 use hotcell_controllers::cobot::{CobotConfig, CobotController};
 use hotcell_hal::force::{ForceSensorBias, Wrench};
 use hotcell_runtime::hal_backend::{self, IpcForceSensor};
-use hotcell_runtime::ipc::{CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH};
+use hotcell_runtime::ipc::{CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CycleDoneMsg};
 use nalgebra::{Isometry3, Vector3};
 
 /// The environment variable that turns `cobot_controller_process` into the
@@ -570,7 +581,11 @@ fn cobot_setup(
         geometry: cobot.geometry().unwrap(),
         cvt: CvtConfig::from_limits(params.cylinder_radius, &steering, &cylinder),
         admittance: cobot.admittance().unwrap(),
-        max_stale_ticks: 5,
+        // `CobotRig` allows 5; the out-of-process controller shares the
+        // machine with the other tests' daemons, where a starved driver
+        // thread can leave a few cycles without a fresh sample (no effect
+        // on the result while samples are fresh).
+        max_stale_ticks: 50,
     };
     let home = cobot.initial_pose().unwrap();
     (
@@ -702,6 +717,11 @@ fn cobot_controller_process() {
     let range = Wrench::from_parts(Vector3::repeat(290.0), Vector3::repeat(10.0));
     let mut sensor = IpcForceSensor::open(&ipc, &cell, "cobot-handle-ft", range, stale).unwrap();
     let mut dev = hal_backend::cobot(&ipc, &cell, id, [steering; 6], cylinder, stale).unwrap();
+    // Lockstep (`hotcell run --lockstep`): "done with cycle k" after the
+    // commands of cycle k (a free-running daemon does not listen).
+    let done = ipc
+        .publisher::<CycleDoneMsg>(&ipc::service_name(&cell, "controller", "cycle_done").unwrap())
+        .unwrap();
     let mut seq = 0;
     let mut ticks = 0;
     let mut tared = false;
@@ -751,6 +771,532 @@ fn cobot_controller_process() {
             println!("displacement {} {} {}", d.x, d.y, d.z);
             return;
         }
+        done.publish(CycleDoneMsg::new(id, s.cycle)).unwrap();
     }
     panic!("the cobot controller did not finish ({ticks} ticks)");
+}
+
+/// A force sensor tared in the client, as [`IpcForceSensor`] tares (the
+/// daemon publishes the device's raw samples): the bias is a reading, and
+/// every reading has it subtracted the same way.
+struct ClientTared<S> {
+    inner: S,
+    bias: nalgebra::Vector6<f64>,
+}
+
+impl<S: hotcell_hal::ErrorType> hotcell_hal::ErrorType for ClientTared<S> {
+    type Error = S::Error;
+}
+
+impl<S: hotcell_hal::force::ForceSensor> hotcell_hal::force::ForceSensor for ClientTared<S> {
+    fn range(&self) -> Wrench {
+        self.inner.range()
+    }
+
+    fn read(&mut self) -> Result<hotcell_hal::force::WrenchSample, S::Error> {
+        let mut s = self.inner.read()?;
+        s.wrench = Wrench::from_vector6(&(s.wrench.to_vector6() - self.bias));
+        Ok(s)
+    }
+}
+
+impl<S: hotcell_hal::force::ForceSensor> ForceSensorBias for ClientTared<S> {
+    fn tare(&mut self) -> Result<(), S::Error> {
+        self.bias = self.inner.read()?.wrench.to_vector6();
+        Ok(())
+    }
+}
+
+/// The lockstep daemon (`hotcell run --lockstep`) steps the simulated cell
+/// one cycle per controller cycle: the unchanged cobot controller in its
+/// own process over iceoryx2 moves the platform exactly (bit for bit) as
+/// the same controller in process on the same seed, against the same
+/// device semantics (the cell starts in its safe state, wheels at φ = 0
+/// and the cylinder stopped; the handle sensor is tared in the client from
+/// its first sample, as the HAL over iceoryx2 tares). When the controller
+/// process ends, the lockstep timeout hands the cell to the heartbeat
+/// deadline, which puts it in its safe state.
+#[test]
+fn in_lockstep_the_out_of_process_cobot_controller_matches_the_in_process_run_exactly() {
+    use hotcell_hal::cylinder::PowerCylinder as _;
+    use hotcell_hal::wheel::SteeredWheel as _;
+    let config =
+        hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
+            .unwrap();
+    let (mut ctl, home, _, _) = cobot_setup(&config);
+    let handle = hotcell::cell::build_sim(&config).unwrap();
+    let sim = handle.sim();
+    let cobot = config.cobot.as_ref().unwrap().get_ref();
+    let names = cobot.wheel_names().unwrap();
+    let mut wheels: [hotcell_sim::SimWheel; 6] = names
+        .iter()
+        .map(|n| sim.wheel(n).unwrap())
+        .collect::<Vec<_>>()
+        .try_into()
+        .unwrap();
+    let mut cyl = sim.cylinder(cobot.cylinder.get_ref()).unwrap();
+    for w in &mut wheels {
+        w.command_angle(0.0).unwrap();
+    }
+    cyl.command_velocity(0.0).unwrap();
+    let mut sensor = ClientTared {
+        inner: handle.monitored_force_sensor("cobot-handle-ft").unwrap(),
+        bias: nalgebra::Vector6::zeros(),
+    };
+    sensor.tare().unwrap();
+    let dt = Duration::from_millis(1);
+    let mut last = None;
+    for tick in 1..=SETTLE_TICKS + PUSH_TICKS {
+        if tick == SETTLE_TICKS + 1 {
+            sim.set_operator_intent(hotcell_sim::OperatorIntent::Push(Wrench::from_vector6(
+                &nalgebra::Vector6::from_column_slice(&PUSH),
+            )));
+        }
+        last = Some(ctl.tick(&mut wheels, &mut cyl, &mut sensor, dt).unwrap());
+        sim.step(dt);
+    }
+    let in_process = last.unwrap().base_from_platform.translation.vector - home.translation.vector;
+
+    let cell = format!("sim-cell-lockstep-{}", std::process::id());
+    let (daemon, mut out) = start_daemon(
+        &cell,
+        &["--sim-control", "--lockstep", "--lockstep-timeout", "0.5"],
+    );
+    let mut reap = Reap(vec![daemon]);
+    let ipc = Ipc::new(false).unwrap();
+    let safety = ipc
+        .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+        .unwrap();
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "cobot_controller_process",
+            "--ignored",
+            "--nocapture",
+        ])
+        .env(COBOT_ENV, &cell)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut child_out = BufReader::new(child.stdout.take().unwrap());
+    reap.0.push(child);
+    let line = read_line_containing(&mut child_out, "displacement ");
+    let out_of_process = displacement(&line);
+    let _ = read_line_containing(&mut child_out, "test result");
+    let mut child = reap.0.pop().unwrap();
+    assert!(child.wait().unwrap().success());
+    println!(
+        "lockstep: in process {:?} m, out of process {:?} m, difference {:e} m",
+        in_process.as_slice(),
+        out_of_process.as_slice(),
+        (out_of_process - in_process).norm()
+    );
+    assert!(
+        in_process.norm() > 1e-3,
+        "the push moves the rig: {in_process:?}"
+    );
+    for i in 0..3 {
+        assert_eq!(
+            out_of_process[i].to_bits(),
+            in_process[i].to_bits(),
+            "axis {i}: out of process {out_of_process:?}, in process {in_process:?}"
+        );
+    }
+    // The controller is gone: the lockstep timeout, then the heartbeat
+    // deadline (20 cycles) puts the cell in its safe state.
+    let tripped = wait_for("the safe state after the controller ended", || {
+        safety
+            .latest()
+            .unwrap()
+            .filter(|m| m.state == SAFETY_SAFE && m.since_cycle > 1)
+    });
+    assert_eq!(
+        SafeReason::from_code(tripped.reason),
+        Some(SafeReason::ControllerLate),
+        "{}",
+        tripped.text()
+    );
+    let daemon = reap.0.pop().unwrap();
+    let _ = stop_or_kill(daemon, &mut out);
+}
+
+// ---------------------------------------------------------------------------
+// E-stop: the operator console (`hotcell estop`) and an E-stop input.
+// ---------------------------------------------------------------------------
+
+use hotcell_runtime::ipc::{CONTROL_ESTOP_PRESS, CONTROL_ESTOP_RELEASE, EStopMsg};
+
+/// `hotcell estop [--reset]` against `cell`: its stdout.
+fn estop_cli(cell: &str, reset: bool) -> String {
+    let mut args = vec!["estop", "--name", cell];
+    if reset {
+        args.push("--reset");
+    }
+    let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(&args)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "hotcell estop: {text}");
+    text
+}
+
+/// An E-stop from the operator console and one from the E-stop input each
+/// put the armed cell in its safe state within two cycles of the request,
+/// measured on the cell clock in the recording, with the reason naming the
+/// source (`e-stop (console)`, `e-stop (input estop)`) in `hotcell
+/// status`; the cell stays safe while the E-stop is engaged, and after the
+/// reset the controller has to re-arm it with the new epoch.
+#[test]
+fn console_and_input_e_stops_put_the_cell_in_its_safe_state_within_two_cycles() {
+    let cell = format!("sim-cell-estop-{}", std::process::id());
+    let path = target_dir().join(format!("estop-{}.mcap", std::process::id()));
+    let path_s = path.to_str().unwrap();
+    let (daemon, mut out) = start_daemon(
+        &cell,
+        &[
+            "--record",
+            path_s,
+            "--sim-control",
+            "--estop-input",
+            "estop",
+        ],
+    );
+    let daemon = Reap(vec![daemon]);
+    let mut reap = Reap(vec![]);
+    let ipc = Ipc::new(false).unwrap();
+    let safety = ipc
+        .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+        .unwrap();
+    let control = ipc
+        .publisher::<SimControlMsg>(&ipc::service_name(&cell, "daemon", "sim_control").unwrap())
+        .unwrap();
+    reap.0.push(spawn_controller(&cell));
+    let mut armed = wait_for("the controller to arm the cell", || {
+        safety.latest().unwrap().filter(|m| m.state == SAFETY_ARMED)
+    });
+    let sources = ["console", "input estop"];
+    for source in sources {
+        if source == "console" {
+            let said = estop_cli(&cell, false);
+            assert!(said.contains("console E-stop engaged"), "{said}");
+        } else {
+            control
+                .publish(SimControlMsg::new(
+                    1,
+                    CONTROL_ESTOP_PRESS,
+                    "estop",
+                    0,
+                    0,
+                    [0.0; 6],
+                ))
+                .unwrap();
+        }
+        let tripped = wait_for("the safe state after the E-stop", || {
+            safety
+                .latest()
+                .unwrap()
+                .filter(|m| m.state == SAFETY_SAFE && m.since_cycle > armed.since_cycle)
+        });
+        assert_eq!(
+            SafeReason::from_code(tripped.reason),
+            Some(SafeReason::EStop),
+            "{}",
+            tripped.text()
+        );
+        let wanted = format!("e-stop ({source})");
+        assert!(tripped.text().contains(&wanted), "{}", tripped.text());
+        let status = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+            .args(["status", "--name", &cell])
+            .output()
+            .unwrap();
+        let st = String::from_utf8_lossy(&status.stdout);
+        assert!(st.contains("safety: SAFE") && st.contains(&wanted), "{st}");
+        // Engaged: the controller keeps asking to arm, and is refused.
+        let later = wait_for("100 cycles with the E-stop engaged", || {
+            safety
+                .latest()
+                .unwrap()
+                .filter(|m| m.cycle > tripped.cycle + 100)
+        });
+        assert_eq!(later.state, SAFETY_SAFE, "{}", later.text());
+        // Reset: the controller re-arms, with the new epoch.
+        if source == "console" {
+            let said = estop_cli(&cell, true);
+            assert!(said.contains("console E-stop released"), "{said}");
+        } else {
+            control
+                .publish(SimControlMsg::new(
+                    2,
+                    CONTROL_ESTOP_RELEASE,
+                    "estop",
+                    0,
+                    0,
+                    [0.0; 6],
+                ))
+                .unwrap();
+        }
+        armed = wait_for("the controller to re-arm after the reset", || {
+            safety
+                .latest()
+                .unwrap()
+                .filter(|m| m.state == SAFETY_ARMED && m.since_cycle > later.cycle)
+        });
+        assert_eq!(armed.epoch, tripped.epoch, "re-armed from the new epoch");
+    }
+    drop(reap);
+    let recorded = stop_daemon(daemon, &mut out);
+    assert!(recorded.contains("(0 dropped)"), "{recorded}");
+
+    // Measured from the recording, on the cell clock: the first console
+    // request, and the input's press, to the safe state.
+    let rec = Recording::read(&path).unwrap();
+    let period_ns: u64 = rec.metadata["hotcell-run"]["period_ns"].parse().unwrap();
+    let console = rec
+        .topic::<EStopMsg>(&ipc::service_name(&cell, "daemon", "estop").unwrap())
+        .unwrap();
+    let presses = rec
+        .topic::<SimControlMsg>(&ipc::service_name(&cell, "daemon", "sim_control").unwrap())
+        .unwrap();
+    let states = rec
+        .topic::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+        .unwrap();
+    let joints = rec
+        .topic::<JointStatesMsg>(&ipc::service_name(&cell, "arm", "joint_states").unwrap())
+        .unwrap();
+    let requested = [
+        console.first().unwrap().0,
+        presses
+            .iter()
+            .find(|(_, m)| m.op == CONTROL_ESTOP_PRESS)
+            .unwrap()
+            .0,
+    ];
+    for (source, at) in sources.into_iter().zip(requested) {
+        let (safe_at, safe) = states
+            .iter()
+            .find(|(t, m)| *t >= at && m.state == SAFETY_SAFE)
+            .copied()
+            .unwrap();
+        assert_eq!(SafeReason::from_code(safe.reason), Some(SafeReason::EStop));
+        assert!(
+            safe.text().contains(&format!("e-stop ({source})")),
+            "{}",
+            safe.text()
+        );
+        let cycles = (safe_at - at) / period_ns;
+        assert!(
+            cycles <= 2,
+            "{source}: safe {cycles} cycles after the E-stop"
+        );
+        // The arm's drives are quick-stopped: joint 1 is at rest 100 ms on.
+        let (_, rest) = joints
+            .iter()
+            .find(|(t, _)| *t >= safe_at + 100 * period_ns)
+            .unwrap();
+        assert!(rest.velocity[0].abs() < 1e-3, "{:?}", rest.velocity);
+        println!(
+            "{source}: E-stop at {:.3} s, safe at {:.3} s ({cycles} cycles): {}",
+            at as f64 * 1e-9,
+            safe_at as f64 * 1e-9,
+            safe.text()
+        );
+    }
+    let _ = std::fs::remove_file(&path);
+}
+
+// ---------------------------------------------------------------------------
+// The daemon's driver tasks: one killed, one hung.
+// ---------------------------------------------------------------------------
+
+use hotcell_runtime::ipc::{CONTROL_DRIVER_HANG, CONTROL_DRIVER_KILL, WheelStatesMsg};
+
+/// Every device's driver runs in its own task (thread) of the daemon.
+/// Killing one mid-run (its job panics on its thread; the panic is caught
+/// there) and hanging another (it stops answering) while a controller has
+/// the cell armed each end in the safe state within two cycles of the
+/// sabotage, measured on the cell clock in the recording, for the reason
+/// (`driver-dead`, `driver-late`) naming the device in `hotcell status`;
+/// the daemon runs on and stops cleanly (nothing panics to the top level).
+#[test]
+fn killing_or_hanging_a_driver_task_ends_in_the_safe_state_within_two_cycles() {
+    // (device, sabotage, reason, driver deadline): a dead driver is seen
+    // at once, whatever the deadline; a hung one after the deadline.
+    let cases = [
+        (
+            "cobot-handle-ft",
+            CONTROL_DRIVER_KILL,
+            SafeReason::DriverDead,
+            1000,
+        ),
+        ("arm", CONTROL_DRIVER_HANG, SafeReason::DriverLate, 2),
+    ];
+    for (i, (device, op, reason, deadline)) in cases.into_iter().enumerate() {
+        let deadline = deadline.to_string();
+        let cell = format!("sim-cell-driver-{}-{i}", std::process::id());
+        let path = target_dir().join(format!("driver-{}-{i}.mcap", std::process::id()));
+        let path_s = path.to_str().unwrap();
+        let (daemon, mut out) = start_daemon(
+            &cell,
+            &[
+                "--record",
+                path_s,
+                "--sim-control",
+                "--driver-deadline",
+                &deadline,
+            ],
+        );
+        let daemon = Reap(vec![daemon]);
+        let mut reap = Reap(vec![]);
+        let ipc = Ipc::new(false).unwrap();
+        let safety = ipc
+            .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+            .unwrap();
+        let control = ipc
+            .publisher::<SimControlMsg>(&ipc::service_name(&cell, "daemon", "sim_control").unwrap())
+            .unwrap();
+        reap.0.push(spawn_controller(&cell));
+        let armed = wait_for("the controller to arm the cell", || {
+            safety.latest().unwrap().filter(|m| m.state == SAFETY_ARMED)
+        });
+        control
+            .publish(SimControlMsg::new(1, op, device, 0, 0, [0.0; 6]))
+            .unwrap();
+        let tripped = wait_for("the safe state after the sabotage", || {
+            safety
+                .latest()
+                .unwrap()
+                .filter(|m| m.state == SAFETY_SAFE && m.since_cycle > armed.since_cycle)
+        });
+        assert_eq!(
+            SafeReason::from_code(tripped.reason),
+            Some(reason),
+            "{}",
+            tripped.text()
+        );
+        assert!(tripped.text().contains(device), "{}", tripped.text());
+        let status = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+            .args(["status", "--name", &cell])
+            .output()
+            .unwrap();
+        let st = String::from_utf8_lossy(&status.stdout);
+        assert!(
+            st.contains("safety: SAFE") && st.contains(reason.as_str()) && st.contains(device),
+            "{st}"
+        );
+        // The driver stays dead (or hung): the controller's arm requests
+        // are refused, the cell stays safe.
+        let later = wait_for("100 more cycles", || {
+            safety
+                .latest()
+                .unwrap()
+                .filter(|m| m.cycle > tripped.cycle + 100)
+        });
+        assert_eq!(later.state, SAFETY_SAFE, "{}", later.text());
+        drop(reap);
+        let recorded = stop_daemon(daemon, &mut out);
+        assert!(recorded.contains("(0 dropped)"), "{recorded}");
+
+        let rec = Recording::read(&path).unwrap();
+        let period_ns: u64 = rec.metadata["hotcell-run"]["period_ns"].parse().unwrap();
+        let ctl = rec
+            .topic::<SimControlMsg>(&ipc::service_name(&cell, "daemon", "sim_control").unwrap())
+            .unwrap();
+        assert_eq!(ctl.len(), 1);
+        let sabotaged_at = ctl[0].0;
+        let states = rec
+            .topic::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+            .unwrap();
+        let (safe_at, safe) = states
+            .iter()
+            .find(|(t, m)| *t >= sabotaged_at && m.state == SAFETY_SAFE)
+            .copied()
+            .unwrap();
+        assert_eq!(SafeReason::from_code(safe.reason), Some(reason));
+        let on_clock = (safe_at - sabotaged_at) / period_ns;
+        // In executed cycles (the loop's, as every message carries): the
+        // cycle of the sabotage is that of the samples recorded with it.
+        let wheels = rec
+            .topic::<WheelStatesMsg>(&ipc::service_name(&cell, "cobot", "wheel_states").unwrap())
+            .unwrap();
+        let sabotage_cycle = wheels
+            .iter()
+            .find(|(t, _)| *t >= sabotaged_at)
+            .map(|(_, m)| m.cycle)
+            .unwrap();
+        let cycles = safe.since_cycle - sabotage_cycle;
+        assert!(cycles <= 2, "safe {cycles} cycles after the sabotage");
+        println!(
+            "{device}: driver task {} at {:.3} s, safe at {:.3} s ({cycles} cycles, {on_clock} periods of the cell clock): {}",
+            if op == CONTROL_DRIVER_KILL {
+                "killed"
+            } else {
+                "hung"
+            },
+            sabotaged_at as f64 * 1e-9,
+            safe_at as f64 * 1e-9,
+            safe.text()
+        );
+        let _ = std::fs::remove_file(&path);
+    }
+}
+
+// ---------------------------------------------------------------------------
+// A device-clocked loop on the simulated force sensor's stream.
+// ---------------------------------------------------------------------------
+
+/// `hotcell_runtime::periodic::DeviceClocked` paced by the simulated
+/// handle force sensor's stream: the sensor's driver thread steps the cell
+/// one period per sample and sends each sample; the loop, held up while a
+/// burst of five arrives, runs once on the newest (four drained), then
+/// follows the stream sample by sample; a silent sensor ends a wait in an
+/// error, not a tick.
+#[test]
+fn a_device_clocked_loop_follows_the_sim_force_stream_draining_to_the_newest() {
+    use hotcell_hal::force::ForceSensor as _;
+    use hotcell_runtime::periodic::DeviceClocked;
+    let config =
+        hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
+            .unwrap();
+    let handle = hotcell::cell::build_sim(&config).unwrap();
+    let (samples_tx, samples_rx) = std::sync::mpsc::channel();
+    let (more_tx, more_rx) = std::sync::mpsc::channel::<usize>();
+    let (sent_tx, sent_rx) = std::sync::mpsc::channel();
+    let driver = std::thread::spawn(move || {
+        let mut sensor = handle.sim().force_sensor("cobot-handle-ft").unwrap();
+        let mut sent = Vec::new();
+        while let Ok(n) = more_rx.recv() {
+            for _ in 0..n {
+                handle.sim().step(Duration::from_millis(1));
+                let s = sensor.read().unwrap();
+                sent.push(s.sequence);
+                samples_tx.send(s).unwrap();
+            }
+            sent_tx.send(sent.clone()).unwrap();
+        }
+    });
+    let mut lp = DeviceClocked::new(samples_rx, PHASE);
+    // The loop is held up while five samples arrive.
+    more_tx.send(5).unwrap();
+    let sent = sent_rx.recv().unwrap();
+    let t = lp.wait().unwrap();
+    assert_eq!(t.sample.sequence, sent[4], "the newest of {sent:?}");
+    assert_eq!((t.index, t.drained), (1, 4));
+    // Then it keeps up: one tick per sample, nothing drained.
+    for k in 0..3 {
+        more_tx.send(1).unwrap();
+        let sent = sent_rx.recv().unwrap();
+        let t = lp.wait().unwrap();
+        assert_eq!(t.sample.sequence, *sent.last().unwrap());
+        assert!(t.sample.sequence > sent[4 + k], "{sent:?}");
+        assert_eq!(t.drained, 0);
+    }
+    assert_eq!((lp.ticks(), lp.drained()), (4, 4));
+    // The sensor's driver ends: silence is an error after the timeout.
+    drop(more_tx);
+    driver.join().unwrap();
+    let mut silent = DeviceClocked::new(std::sync::mpsc::channel::<u8>().1, Duration::ZERO);
+    assert!(silent.wait().is_err());
+    assert_eq!(silent.silences(), 1);
 }

@@ -5,7 +5,8 @@
 //! assemblage, coordination, the state machine and the damped-least-squares
 //! resolved-rate solve) on in-memory HAL devices (an arm integrating its
 //! joint rates, a force sensor reading a steady cutting force), against the
-//! arm's control period, and the resolved-rate solve alone. (How much faster
+//! arm's control period, the resolved-rate solve alone and avoid_obstacle
+//! over a range map's worth of obstacle points. (How much faster
 //! than real time the whole demo phase runs is printed by the root
 //! package's `realtime` bench and by `hotcell demo`.)
 
@@ -15,6 +16,7 @@ use core::convert::Infallible;
 use std::hint::black_box;
 use std::time::Instant;
 
+use hotcell_controllers::teleauto::schemas::{AvoidObstacle, avoid_obstacle};
 use hotcell_controllers::teleauto::{
     CutSpec, Mode, PipeModel, RateConfig, ResolvedRate, State, TeleautoConfig, TeleautoController,
     ToolStage,
@@ -23,7 +25,7 @@ use hotcell_hal::force::{ForceSensor, Wrench, WrenchSample};
 use hotcell_hal::servo::{Arm, ArmVelocity, JointLimits, JointState};
 use hotcell_hal::{Bounds, ErrorType, Timestamp};
 use hotcell_kinematics::chain::SerialChain;
-use nalgebra::{Vector3, Vector6};
+use nalgebra::{Point3, Vector3, Vector6};
 
 struct MemArm {
     chain: SerialChain,
@@ -201,5 +203,36 @@ fn main() {
     println!(
         "resolved-rate DLS solve alone: {:.2} µs",
         t0.elapsed().as_secs_f64() / f64::from(n) * 1e6
+    );
+    // avoid_obstacle over a perceived range map's obstacle points (the
+    // obstacle suite's scene gives ≈ 12 000: the floor and a box), the
+    // cost move_to_goal adds per tick.
+    let points: Vec<Point3<f64>> = (0..12_000)
+        .map(|i| {
+            let f = f64::from(i);
+            Point3::new(0.3 + (f * 0.618).fract(), (f * 0.377).fract() - 0.5, 0.05)
+        })
+        .collect();
+    let p = start.translation.vector;
+    let reps = 2_000u32;
+    let t0 = Instant::now();
+    let mut acc = 0.0;
+    for _ in 0..reps {
+        acc += avoid_obstacle(&AvoidObstacle {
+            p: black_box(p),
+            tool_radius: 0.1,
+            obstacles: black_box(&points),
+            gain: 0.1,
+            s: 0.06,
+            r: 0.015,
+            saturation: 0.3,
+            nearest: 4,
+        })[0];
+    }
+    black_box(acc);
+    println!(
+        "avoid_obstacle over {} obstacle points: {:.2} µs",
+        points.len(),
+        t0.elapsed().as_secs_f64() / f64::from(reps) * 1e6
     );
 }

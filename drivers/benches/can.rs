@@ -12,6 +12,12 @@
 //!   the emulated drives' PDO handling. The bus clock advances 1 ms a cycle,
 //!   and the virtual bus's bit-time model reports the load this traffic
 //!   would put on a 1 Mbit/s bus;
+//! - the same seven drives behind the real driver stack: seven
+//!   `Cia402Servo`s on one `CanNetwork` (six in cyclic synchronous
+//!   position, the cylinder in cyclic synchronous velocity), each cycle
+//!   every driver read and commanded through the process image, then one
+//!   `CanNetwork::cycle` (their RPDO1 + RPDO2, one SYNC, their TPDO1 +
+//!   TPDO2): cycles per second, per-cycle wall time and SYNCs per cycle;
 //! - SDO: expedited uploads and downloads per second, segmented download and
 //!   upload throughput (bytes/s, a 4 KiB domain);
 //! - bus load of the buses planned in `config/example-real-cell.toml` (the
@@ -33,8 +39,11 @@ use hotcell_can::canopen::{FunctionCode, Message, NmtCommand, NodeId, classify};
 use hotcell_can::timing::{Stuffing, SyncNodeTraffic, canopen_sync_frames, periodic_load};
 use hotcell_can::{CanBus, CanFrame};
 use hotcell_drivers::can::{VirtualBus, VirtualBusConfig};
+use hotcell_drivers::canopen::network::{CanNetwork, NetworkConfig};
 use hotcell_drivers::canopen::{SdoClient, send_nmt, sync_frame};
-use hotcell_hal::servo::JointLimits;
+use hotcell_drivers::cia402::{Cia402Config, Cia402Servo, PositionMode, VelocityMode};
+use hotcell_drivers::scale::Scale;
+use hotcell_hal::servo::{JointLimits, Servo, ServoPosition, ServoVelocity};
 use hotcell_hal::{Bounds, ManualClock};
 use hotcell_kinematics::chain::SerialChain;
 use hotcell_sim::emulate::cia402::{Cia402Emulator, Cia402EmulatorConfig};
@@ -179,6 +188,105 @@ fn pdo_cycle(cell: &SimCell) {
          the virtual bus does not delay frames)",
         BITRATE / 1000,
         stats.frames as f64 / (cycles as f64 * 1e-3),
+        load * 100.0
+    );
+}
+
+fn driver_cycle(cell: &SimCell) {
+    let clock = ManualClock::new();
+    let bus = VirtualBus::new(
+        clock.clone(),
+        VirtualBusConfig {
+            queue_capacity: 4096,
+            bitrate: Some(BITRATE),
+        },
+    );
+    let names: Vec<String> = ["a", "b"]
+        .iter()
+        .flat_map(|a| (0..6).map(move |j| format!("{a}-j{j}")))
+        .collect();
+    let _emus: Vec<Cia402Emulator<SimServo>> = (1..=DRIVES)
+        .map(|n| {
+            Cia402Emulator::new(
+                &bus,
+                cell.servo(&names[usize::from(n) - 1]).unwrap(),
+                |_| {},
+                Cia402EmulatorConfig {
+                    node: NodeId::try_new(n).unwrap(),
+                    rated_torque: 50.0,
+                    ..Cia402EmulatorConfig::default()
+                },
+            )
+        })
+        .collect();
+    let net = CanNetwork::new(bus.endpoint(), clock.clone(), NetworkConfig::default());
+    let mut drives: Vec<_> = (1..=DRIVES)
+        .map(|n| {
+            let cfg = Cia402Config {
+                name: format!("drive {n}"),
+                node_id: NodeId::try_new(n).unwrap(),
+                position: Scale::try_new(1e6, 0).unwrap(),
+                velocity: Scale::try_new(1e6, 0).unwrap(),
+                torque: Scale::try_new(1000.0 / 50.0, 0).unwrap(),
+                limits: JointLimits {
+                    position: Bounds::try_new(-3.0, 3.0).unwrap(),
+                    max_velocity: 1.5,
+                    max_acceleration: 6.0,
+                    max_effort: 50.0,
+                },
+                heartbeat_timeout: Duration::ZERO,
+                sdo_timeout: Duration::from_millis(100),
+                pdo_timeout: Duration::from_millis(10),
+                position_mode: PositionMode::CyclicSync,
+                velocity_mode: VelocityMode::CyclicSync,
+                cycle: Duration::from_millis(1),
+            };
+            let mut d = Cia402Servo::open_on_network(&net, cfg, clock.clone()).unwrap();
+            d.enable().unwrap();
+            d
+        })
+        .collect();
+    let cycles = 20_000usize;
+    let mut times = Vec::with_capacity(cycles);
+    let before = net.stats();
+    bus.reset_load();
+    let start = Instant::now();
+    for c in 0..cycles {
+        let t = Instant::now();
+        for (i, d) in drives.iter_mut().enumerate() {
+            d.state().unwrap();
+            if i + 1 < usize::from(DRIVES) {
+                d.command_position(0.1 * (c as f64 * 1e-3).sin()).unwrap();
+            } else {
+                d.command_velocity(0.5).unwrap();
+            }
+        }
+        net.cycle().unwrap();
+        times.push(t.elapsed());
+        clock.advance(Duration::from_millis(1));
+    }
+    let total = start.elapsed();
+    let load = bus.load().unwrap_or(f64::NAN);
+    let stats = net.stats();
+    times.sort();
+    let rate = cycles as f64 / total.as_secs_f64();
+    let syncs = stats.syncs - before.syncs;
+    assert_eq!(syncs, cycles as u64, "one SYNC per cycle");
+    assert_eq!(stats.incomplete_cycles, before.incomplete_cycles);
+    println!(
+        "Driver stack, {DRIVES} Cia402Servo on one CanNetwork (CSP ×6 + CSV, 2 RPDO + 2 TPDO \
+         each), {cycles} cycles: {rate:.0} cycles/s ({:.1}× the 1 kHz target); per cycle p50 \
+         {:.1} µs, p99 {:.1} µs, max {:.1} µs; {:.2} SYNCs per cycle, {:.1} frames sent per cycle",
+        rate / 1000.0,
+        us(percentile(&times, 0.5)),
+        us(percentile(&times, 0.99)),
+        us(percentile(&times, 1.0)),
+        syncs as f64 / cycles as f64,
+        (stats.sent - before.sent) as f64 / cycles as f64,
+    );
+    println!(
+        "  modelled at 1 kHz on {} kbit/s: {:.1} % bus load (worst-case stuffing)",
+        BITRATE / 1000,
         load * 100.0
     );
 }
@@ -374,6 +482,7 @@ fn bus_load() {
 fn main() {
     let cell = cell();
     pdo_cycle(&cell);
+    driver_cycle(&self::cell());
     sdo(&cell);
     bus_load();
 }

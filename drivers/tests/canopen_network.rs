@@ -13,13 +13,14 @@ use core::time::Duration;
 
 use hotcell_can::CanBus as _;
 use hotcell_can::canopen::NodeId;
+use hotcell_can::cia402::Mode;
 use hotcell_can::cia402::State;
 use hotcell_drivers::can::{VirtualBus, VirtualBusConfig, VirtualEndpoint};
 use hotcell_drivers::canopen::network::{CanNetwork, EmergencyCause, NetworkConfig, NodeOptions};
 use hotcell_drivers::canopen::{SdoClient, SdoError};
-use hotcell_drivers::cia402::{Cia402Config, Cia402Error, Cia402Servo};
+use hotcell_drivers::cia402::{Cia402Config, Cia402Error, Cia402Servo, PositionMode, VelocityMode};
 use hotcell_hal::conformance::{Harness, servo};
-use hotcell_hal::servo::{Servo, ServoVelocity};
+use hotcell_hal::servo::{Servo, ServoPosition, ServoVelocity};
 use hotcell_hal::{Device, Error, ErrorKind, FaultCode, Health, ManualClock, Timestamp};
 use hotcell_sim::emulate::cia402::Cia402Emulator;
 use hotcell_sim::{FaultKind, FaultSpec, SimCell, SimServo};
@@ -43,6 +44,10 @@ impl Harness for Rig {
         for e in &mut self.emus {
             e.advance(dt);
         }
+        // Then the bus cycle: the set-points staged during the tick, one
+        // SYNC, the TPDOs. (Unplugged, the cycle fails; the drivers learn
+        // it from the network.)
+        let _ = self.net.cycle();
     }
     fn disconnect(&mut self) {
         self.emus[0].disconnect();
@@ -120,17 +125,29 @@ fn each_drive_gets_its_own_frames() {
     for e in &r.emus {
         assert_eq!(e.nmt_state(), hotcell_can::canopen::NmtState::Operational);
     }
-    // Every drive's cycle is one SYNC the network produces, seen by every
+    // Reading every drive (and commanding them) puts no SYNC on the bus:
+    // the network's cycle is the bus' one SYNC per cycle, seen by every
     // (operational) drive.
     let before = r.net.stats();
     let seen: Vec<u64> = r.emus.iter().map(|e| e.stats().syncs).collect();
     for res in read_all(&mut drives) {
         res.unwrap();
     }
+    assert_eq!(r.net.stats().syncs, before.syncs);
+    for _ in 0..5 {
+        r.net.cycle().unwrap();
+        for res in read_all(&mut drives) {
+            res.unwrap();
+        }
+    }
     let stats = r.net.stats();
-    assert_eq!(stats.syncs, before.syncs + 3);
+    assert_eq!(stats.syncs, before.syncs + 5);
+    assert_eq!(stats.cycles, before.cycles + 5);
+    // Each cycle: the two RPDOs of each of the three drives, one SYNC.
+    assert_eq!(stats.sent, before.sent + 5 * (3 * 2 + 1));
+    assert_eq!(stats.incomplete_cycles, 0);
     for (e, s) in r.emus.iter().zip(seen) {
-        assert_eq!(e.stats().syncs, s + 3);
+        assert_eq!(e.stats().syncs, s + 5);
     }
     assert_eq!(stats.overflows, 0);
     // (The boot-up messages of nodes opened later arrived unclaimed.)
@@ -151,6 +168,58 @@ fn position_conformance_on_a_shared_bus() {
     for d in &mut drives[1..] {
         d.state().unwrap();
     }
+    assert!(h.net.emergencies().is_empty());
+}
+
+#[test]
+fn cyclic_sync_position_and_velocity_conform_on_a_shared_bus() {
+    let (drives, mut h) = setup();
+    drop(drives);
+    let csp = |i: usize| Cia402Config {
+        position_mode: PositionMode::CyclicSync,
+        velocity_mode: VelocityMode::CyclicSync,
+        ..config(i)
+    };
+    let mut drives: Vec<Drive> = (0..NODES.len())
+        .map(|i| Cia402Servo::open_on_network(&h.net, csp(i), h.cell.clock()).unwrap())
+        .collect();
+    let tol = tol();
+    servo::position(&mut drives[0], &mut h, &tol).unwrap();
+    assert_eq!(drives[0].mode(), Some(Mode::CyclicSyncPosition));
+    servo::velocity(&mut drives[0], &mut h, &tol).unwrap();
+    assert_eq!(drives[0].mode(), Some(Mode::CyclicSyncVelocity));
+    // Steady state: a set-point and a read per drive per tick, one SYNC.
+    for d in &mut drives {
+        d.enable().unwrap();
+    }
+    let before = h.net.stats();
+    for k in 0..50 {
+        h.advance(CYCLE);
+        for d in &mut drives {
+            d.state().unwrap();
+            d.command_velocity(0.01 * f64::from(k % 5)).unwrap();
+        }
+    }
+    let after = h.net.stats();
+    assert_eq!(after.syncs - before.syncs, 50);
+    assert_eq!(after.incomplete_cycles, before.incomplete_cycles);
+    // The CSP set-point stream is rate-limited by the master.
+    drives[1].set_position_rate_limit(0.2).unwrap();
+    assert_eq!(
+        drives[1].set_position_rate_limit(10.0).unwrap_err().kind(),
+        ErrorKind::OutOfRange
+    );
+    let start = drives[1].state().unwrap().position;
+    drives[1].command_position(start + 0.5).unwrap();
+    let mut peak: f64 = 0.0;
+    for _ in 0..500 {
+        h.advance(CYCLE);
+        peak = peak.max(drives[1].state().unwrap().velocity.abs());
+    }
+    // 0.2 rad/s for 1 s: 0.2 rad of the 0.5 rad move.
+    let moved = drives[1].state().unwrap().position - start;
+    assert!((moved - 0.2).abs() < 0.01, "{moved}");
+    assert!(peak <= 0.2 * 1.05, "{peak}");
     assert!(h.net.emergencies().is_empty());
 }
 
@@ -184,6 +253,9 @@ fn emcy_faults_the_drive_and_quick_stops_the_others() {
     h.advance(CYCLE);
     assert_eq!(h.emus[1].stats().emcys, 1);
     let results = read_all(&mut drives);
+    // The quick stop the others' drivers staged goes out with the next
+    // cycle's RPDOs.
+    h.advance(CYCLE);
     // The faulted drive: Fault with the code.
     let want = ErrorKind::DeviceFault(FaultCode(0x2310));
     assert_eq!(results[1].as_ref().unwrap_err().kind(), want);
@@ -277,6 +349,8 @@ fn heartbeat_loss_of_one_drive_quick_stops_the_others() {
     }
     let after = stopped_at.expect("quick stop").saturating_since(silent_at);
     assert!(after <= HB_TIMEOUT + 2 * CYCLE, "{after:?}");
+    // The staged quick stops go out with the next cycle.
+    h.advance(CYCLE);
     for i in [0, 1] {
         let e = drives[i].emergency().unwrap();
         assert_eq!(e.node, node(2));
@@ -326,6 +400,7 @@ fn a_drive_cycles_while_another_node_waits_for_its_sdo() {
         }
     }
     for _ in 0..50 {
+        h.net.cycle().unwrap();
         for r in read_all(&mut drives) {
             r.unwrap();
         }
@@ -333,4 +408,14 @@ fn a_drive_cycles_while_another_node_waits_for_its_sdo() {
     assert!(!waiter.is_finished(), "the SDO finished before the cycles");
     let r = waiter.join().unwrap();
     assert!(matches!(r, Err(SdoError::Timeout { .. })), "{r:?}");
+}
+
+#[test]
+fn emcy_quick_stops_the_others_on_the_shared_virtual_bus() {
+    support::emcy_quick_stops_the_others(&support::OnVirtual);
+}
+
+#[test]
+fn slcan_emcy_quick_stops_the_others() {
+    support::emcy_quick_stops_the_others(&support::OnSlcan::LAWICEL);
 }

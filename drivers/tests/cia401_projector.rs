@@ -105,16 +105,37 @@ fn heartbeat_loss_with_others_on_the_bus_is_a_disconnect() {
 }
 
 #[test]
-fn rpdo1_writes_the_outputs() {
+fn rpdo1_is_mapped_to_the_laser_lines_and_writes_the_outputs() {
+    use hotcell_can::canopen::NodeId;
     use hotcell_can::{CanBus as _, CanFrame};
-    let (mut p, r) = setup();
+    use hotcell_drivers::canopen::SdoClient;
+    use hotcell_hal::projector::ProjectorIntensity as _;
+    let (_p, r) = setup();
     let mut tool = r.bus.endpoint();
-    tool.send(&CanFrame::standard(0x200 + u16::from(NODE), &[0b1]).unwrap())
+    // The driver mapped RPDO1 at start-up: 0x6200:01 (8 bit) + 0x6411:01
+    // (16 bit), applied on receipt.
+    let sdo = SdoClient {
+        node: NodeId::try_new(NODE).unwrap(),
+        timeout: core::time::Duration::from_millis(100),
+    };
+    let mut read = |index, sub| {
+        let v = sdo.upload(&mut tool, index, sub, &mut |_| {}).unwrap();
+        let mut b = [0u8; 4];
+        b[..v.len().min(4)].copy_from_slice(&v[..v.len().min(4)]);
+        u32::from_le_bytes(b)
+    };
+    assert_eq!(read(0x1600, 0), 2);
+    assert_eq!(read(0x1600, 1), 0x6200_0108);
+    assert_eq!(read(0x1600, 2), 0x6411_0110);
+    assert_eq!(read(0x1400, 2), 255);
+    // Another master's RPDO in that layout switches the projector.
+    tool.send(&CanFrame::standard(0x200 + u16::from(NODE), &[0b1, 0x00, 0x40]).unwrap())
         .unwrap();
     assert_eq!(r.emu.outputs(), 1);
-    assert_eq!(r.emu.stats().rpdos, 1);
-    assert!(p.is_enabled().unwrap());
-    assert!(r.cell.projector("proj").unwrap().is_enabled().unwrap());
+    assert_eq!(r.emu.analogue_output(1), 0x4000);
+    let mut sim = r.cell.projector("proj").unwrap();
+    assert!(sim.is_enabled().unwrap());
+    assert!((sim.intensity().unwrap() - 0.5).abs() < 1e-4);
 }
 
 // ----- over slcan ---------------------------------------------------------

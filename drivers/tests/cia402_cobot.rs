@@ -10,7 +10,7 @@
 
 mod support;
 
-use hotcell_drivers::cia402::{Cia402Servo, Cia402Wheel};
+use hotcell_drivers::cia402::{Cia402Config, Cia402Servo, Cia402Wheel, PositionMode};
 use hotcell_hal::{Bounds, Error, ErrorKind};
 use support::{OnSlcan, OnVirtual};
 
@@ -42,6 +42,24 @@ fn steering_range_must_stay_inside_a_quarter_turn() {
     .unwrap();
     let e = Cia402Wheel::new(s).unwrap_err();
     assert_eq!(e.kind(), ErrorKind::InvalidCommand, "{e}");
+}
+
+#[test]
+fn a_wheel_needs_cyclic_synchronous_position() {
+    let r = support::cobot_rig(&OnVirtual, true, false);
+    let cfg = Cia402Config {
+        position_mode: PositionMode::Profile,
+        ..support::cobot_drive_config(
+            "w0",
+            support::WHEEL_NODE,
+            support::wheel_limits(),
+            &OnVirtual,
+        )
+    };
+    let s = Cia402Servo::open_on_network(&r.net, cfg, r.cell.clock()).unwrap();
+    let e = Cia402Wheel::new(s).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::InvalidCommand, "{e}");
+    assert!(e.to_string().contains("cyclic synchronous"), "{e}");
 }
 
 // ----- over slcan ---------------------------------------------------------

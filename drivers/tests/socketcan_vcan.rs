@@ -365,3 +365,9 @@ fn projector_switching_conforms_on_vcan() {
 fn projector_reports_disconnect_on_vcan() {
     support::projector_reports_disconnect(&OnVcan);
 }
+
+#[test]
+#[ignore = "needs kernel vcan: scripts/vm/test.sh runs it"]
+fn emcy_of_one_drive_quick_stops_the_others() {
+    support::emcy_quick_stops_the_others(&OnVcan);
+}

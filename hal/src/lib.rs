@@ -14,6 +14,7 @@ pub use device::{Device, DeviceClass, DeviceInfo, Health};
 pub use error::{DeviceError, Error, ErrorKind, ErrorType, FaultCode, ensure_finite};
 pub use time::{Clock, ManualClock, MonotonicClock, Timestamp};
 pub mod cylinder;
+pub mod digital;
 pub mod force;
 pub mod limit;
 pub mod monitor;

@@ -529,6 +529,89 @@ impl HeartbeatMsg {
     }
 }
 
+/// A controller's "done with cycle k" (`controller/cycle_done`), lockstep
+/// mode only (`hotcell run --lockstep`): sent after the controller has read
+/// the samples of `cycle` and published its commands for it. The daemon
+/// steps the simulated cell past `cycle` only when the armed controller
+/// has sent this (or the lockstep timeout passed).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::CycleDone")]
+pub struct CycleDoneMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<CycleDoneMsg>()` (24).
+    pub size: u32,
+    /// The controller instance (as in its heartbeat).
+    pub controller_id: u64,
+    /// The daemon cycle whose commands are all published.
+    pub cycle: u64,
+}
+message!(
+    CycleDoneMsg,
+    1,
+    "hotcell::CycleDone",
+    "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 cycle: u64\n"
+);
+
+impl CycleDoneMsg {
+    /// Cycle `cycle` done by `controller_id`.
+    #[must_use]
+    pub fn new(controller_id: u64, cycle: u64) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            controller_id,
+            cycle,
+        }
+    }
+}
+
+/// [`EStopMsg::op`]: engage the E-stop.
+pub const ESTOP_ENGAGE: u32 = 1;
+/// [`EStopMsg::op`]: release the E-stop (the controller must re-arm).
+pub const ESTOP_RESET: u32 = 2;
+
+/// An operator-console E-stop request (`daemon/estop`, `hotcell estop
+/// [--reset]`).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::EStop")]
+pub struct EStopMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<EStopMsg>()` (24).
+    pub size: u32,
+    /// Increments per request of the sender.
+    pub sequence: u64,
+    /// [`ESTOP_ENGAGE`] or [`ESTOP_RESET`].
+    pub op: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+message!(
+    EStopMsg,
+    1,
+    "hotcell::EStop",
+    "0 version: u32\n4 size: u32\n8 sequence: u64\n16 op: u32\n20 reserved: u32\n"
+);
+
+impl EStopMsg {
+    /// A request.
+    #[must_use]
+    pub fn new(sequence: u64, op: u32) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            sequence,
+            op,
+            reserved: 0,
+        }
+    }
+}
+
 /// The daemon loop's statistics (`daemon/loop_stats`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
@@ -673,6 +756,17 @@ pub const CONTROL_INJECT_FAULT: u32 = 1;
 pub const CONTROL_OPERATOR_PUSH: u32 = 2;
 /// Sim-control operation: the simulated operator lets go of the handle.
 pub const CONTROL_OPERATOR_IDLE: u32 = 3;
+/// [`SimControlMsg::op`]: press the simulated E-stop input `device`
+/// (`hotcell run --estop-input NAME`).
+pub const CONTROL_ESTOP_PRESS: u32 = 4;
+/// [`SimControlMsg::op`]: release the simulated E-stop input `device`.
+pub const CONTROL_ESTOP_RELEASE: u32 = 5;
+/// [`SimControlMsg::op`]: kill the driver task of `device` (its next job
+/// panics on its thread).
+pub const CONTROL_DRIVER_KILL: u32 = 6;
+/// [`SimControlMsg::op`]: hang the driver task of `device` (its next job
+/// never returns).
+pub const CONTROL_DRIVER_HANG: u32 = 7;
 
 /// Injected fault: the device vanishes (`ErrorKind::Disconnected`).
 pub const FAULT_DISCONNECT: u32 = 1;
@@ -940,6 +1034,16 @@ impl<T: Message> Pub<T> {
                 source,
             })
     }
+
+    /// Connects the subscribers that joined since the last publish and
+    /// hands them the history (the newest message), as a publish would: a
+    /// publisher idle for a while (the lockstep daemon holding a cycle)
+    /// calls it so that a late subscriber still gets the newest message.
+    /// Returns whether it succeeded.
+    pub fn update_connections(&self) -> bool {
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.port.update_connections().is_ok()
+    }
 }
 
 /// A subscriber of `T`.
@@ -1005,6 +1109,8 @@ mod tests {
         assert_eq!(size_of::<LoopStatsMsg>(), 72);
         assert_eq!(size_of::<SafetyStateMsg>(), 208);
         assert_eq!(size_of::<SimControlMsg>(), 144);
+        assert_eq!(size_of::<CycleDoneMsg>(), 24);
+        assert_eq!(size_of::<EStopMsg>(), 24);
         assert_eq!(core::mem::offset_of!(SimControlMsg, device), 80);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, text), 48);
         assert_eq!(core::mem::offset_of!(JointStatesMsg, position), 32);
@@ -1041,6 +1147,8 @@ mod tests {
         assert_eq!(layout_end::<LoopStatsMsg>(), size_of::<LoopStatsMsg>());
         assert_eq!(layout_end::<SafetyStateMsg>(), size_of::<SafetyStateMsg>());
         assert_eq!(layout_end::<SimControlMsg>(), size_of::<SimControlMsg>());
+        assert_eq!(layout_end::<CycleDoneMsg>(), size_of::<CycleDoneMsg>());
+        assert_eq!(layout_end::<EStopMsg>(), size_of::<EStopMsg>());
         let c = SimControlMsg::new(
             1,
             CONTROL_INJECT_FAULT,

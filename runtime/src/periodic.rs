@@ -223,6 +223,121 @@ impl<C: LoopClock> Periodic<C> {
     }
 }
 
+/// A device's stream of samples, as a device-clocked loop reads it: the
+/// queue between the device's driver (which receives what the device sends
+/// at its own rhythm: CAN SYNC, a force sensor's RDT stream) and the loop.
+pub trait SampleStream {
+    /// One sample.
+    type Sample;
+
+    /// The oldest waiting sample, waiting up to `timeout` for one; `None`
+    /// when none came (or the stream ended).
+    fn recv_timeout(&mut self, timeout: Duration) -> Option<Self::Sample>;
+
+    /// The oldest waiting sample, never blocking.
+    fn try_recv(&mut self) -> Option<Self::Sample>;
+}
+
+impl<T> SampleStream for std::sync::mpsc::Receiver<T> {
+    type Sample = T;
+
+    fn recv_timeout(&mut self, timeout: Duration) -> Option<T> {
+        std::sync::mpsc::Receiver::recv_timeout(self, timeout).ok()
+    }
+
+    fn try_recv(&mut self) -> Option<T> {
+        std::sync::mpsc::Receiver::try_recv(self).ok()
+    }
+}
+
+/// One tick of a [`DeviceClocked`] loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DeviceTick<T> {
+    /// Ticks run so far, this one included.
+    pub index: u64,
+    /// The newest sample.
+    pub sample: T,
+    /// Older samples that were waiting too, dropped ("drain to newest"):
+    /// the loop fell behind the device by that many samples.
+    pub drained: u64,
+}
+
+/// The device sent nothing within the loop's timeout.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+#[error("the pacing device sent nothing for {0:?}")]
+pub struct StreamSilent(pub Duration);
+
+/// A device-clocked loop: instead of a timer, the device's own rhythm
+/// paces it. Each [`DeviceClocked::wait`] blocks until the device's next
+/// sample, then drains the queue and hands the newest one to the loop
+/// body, so a loop that fell behind catches up at once (on the freshest
+/// data) instead of working through stale samples; the dropped ones are
+/// counted. A silent device ends the wait after the timeout, for the
+/// caller to treat as stale data.
+#[derive(Debug)]
+pub struct DeviceClocked<S> {
+    stream: S,
+    timeout: Duration,
+    ticks: u64,
+    drained: u64,
+    silences: u64,
+}
+
+impl<S: SampleStream> DeviceClocked<S> {
+    /// A loop paced by `stream`, waiting up to `timeout` per tick.
+    #[must_use]
+    pub const fn new(stream: S, timeout: Duration) -> Self {
+        Self {
+            stream,
+            timeout,
+            ticks: 0,
+            drained: 0,
+            silences: 0,
+        }
+    }
+
+    /// Waits for the device's next sample and drains to the newest.
+    ///
+    /// # Errors
+    /// [`StreamSilent`] when nothing arrived within the timeout.
+    pub fn wait(&mut self) -> Result<DeviceTick<S::Sample>, StreamSilent> {
+        let Some(mut sample) = self.stream.recv_timeout(self.timeout) else {
+            self.silences += 1;
+            return Err(StreamSilent(self.timeout));
+        };
+        let mut drained = 0;
+        while let Some(newer) = self.stream.try_recv() {
+            sample = newer;
+            drained += 1;
+        }
+        self.ticks += 1;
+        self.drained += drained;
+        Ok(DeviceTick {
+            index: self.ticks,
+            sample,
+            drained,
+        })
+    }
+
+    /// Ticks run.
+    #[must_use]
+    pub const fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    /// Samples dropped by draining, in all.
+    #[must_use]
+    pub const fn drained(&self) -> u64 {
+        self.drained
+    }
+
+    /// Waits that ended in silence.
+    #[must_use]
+    pub const fn silences(&self) -> u64 {
+        self.silences
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -294,5 +409,34 @@ mod tests {
         assert!(c.now() >= deadline);
         // A past deadline returns at once (no panic, no error).
         c.sleep_until(Timestamp::from_nanos(1));
+    }
+
+    #[test]
+    fn device_clocked_loop_takes_the_newest_sample_and_counts_the_drained() {
+        let (tx, rx) = std::sync::mpsc::channel::<u64>();
+        let mut lp = DeviceClocked::new(rx, Duration::from_millis(5));
+        tx.send(1).unwrap();
+        let t = lp.wait().unwrap();
+        assert_eq!((t.index, t.sample, t.drained), (1, 1, 0));
+        // The loop fell behind by three samples: it runs once, on the
+        // newest.
+        for s in 2..=5 {
+            tx.send(s).unwrap();
+        }
+        let t = lp.wait().unwrap();
+        assert_eq!((t.index, t.sample, t.drained), (2, 5, 3));
+        assert_eq!(lp.drained(), 3);
+        // Silence: an error after the timeout, not a tick.
+        assert_eq!(lp.wait(), Err(StreamSilent(Duration::from_millis(5))));
+        assert_eq!((lp.ticks(), lp.silences()), (2, 1));
+        // A producer on its own thread paces the loop.
+        let producer = std::thread::spawn(move || {
+            for s in 6..=8 {
+                tx.send(s).unwrap();
+            }
+        });
+        producer.join().unwrap();
+        let t = lp.wait().unwrap();
+        assert_eq!((t.sample, t.drained), (8, 2));
     }
 }

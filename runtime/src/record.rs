@@ -103,6 +103,19 @@ fn mcap_err(what: &str) -> impl FnOnce(mcap::McapError) -> RecordError + '_ {
     }
 }
 
+/// A schema of messages that are not the contract's [`Message`]s.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Schema {
+    /// The schema's name (the message type).
+    pub name: &'static str,
+    /// The schema's encoding.
+    pub encoding: &'static str,
+    /// The schema's data: the layout text.
+    pub layout: &'static str,
+    /// The channels' message encoding.
+    pub message_encoding: &'static str,
+}
+
 /// Writes a recording.
 pub struct Recorder<W: Write + Seek = BufWriter<File>> {
     writer: mcap::Writer<W>,
@@ -157,26 +170,71 @@ impl<W: Write + Seek> Recorder<W> {
     }
 
     fn channel<T: Message>(&mut self, topic: &str) -> Result<u16, RecordError> {
+        self.channel_of(
+            topic,
+            &Schema {
+                name: T::TYPE_NAME,
+                encoding: SCHEMA_ENCODING,
+                layout: T::LAYOUT,
+                message_encoding: MESSAGE_ENCODING,
+            },
+        )
+    }
+
+    fn channel_of(&mut self, topic: &str, schema: &Schema) -> Result<u16, RecordError> {
         if let Some(id) = self.channels.get(topic) {
             return Ok(*id);
         }
-        let schema = match self.schemas.get(T::TYPE_NAME) {
+        let schema_id = match self.schemas.get(schema.name) {
             Some(id) => *id,
             None => {
                 let id = self
                     .writer
-                    .add_schema(T::TYPE_NAME, SCHEMA_ENCODING, T::LAYOUT.as_bytes())
+                    .add_schema(schema.name, schema.encoding, schema.layout.as_bytes())
                     .map_err(mcap_err(&self.what))?;
-                self.schemas.insert(T::TYPE_NAME, id);
+                self.schemas.insert(schema.name, id);
                 id
             }
         };
         let id = self
             .writer
-            .add_channel(schema, topic, MESSAGE_ENCODING, &BTreeMap::new())
+            .add_channel(schema_id, topic, schema.message_encoding, &BTreeMap::new())
             .map_err(mcap_err(&self.what))?;
         self.channels.insert(topic.to_owned(), id);
         Ok(id)
+    }
+
+    /// Records `data`, a message of `schema` that is not one of the
+    /// contract's [`Message`]s (the HAL-call tape of [`crate::replay`]), on
+    /// `topic` at `log_time_ns`. A topic keeps the schema of its first
+    /// message.
+    ///
+    /// # Errors
+    /// [`RecordError::Mcap`].
+    pub fn record_with_schema(
+        &mut self,
+        topic: &str,
+        schema: &Schema,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), RecordError> {
+        let channel_id = self.channel_of(topic, schema)?;
+        self.write(channel_id, log_time_ns, data)
+    }
+
+    fn write(&mut self, channel_id: u16, log_time_ns: u64, data: &[u8]) -> Result<(), RecordError> {
+        self.sequence = self.sequence.wrapping_add(1);
+        self.writer
+            .write_to_known_channel(
+                &mcap::records::MessageHeader {
+                    channel_id,
+                    sequence: self.sequence,
+                    log_time: log_time_ns,
+                    publish_time: log_time_ns,
+                },
+                data,
+            )
+            .map_err(mcap_err(&self.what))
     }
 
     /// Records `msg` on `topic` at `log_time_ns` (the cell clock).
@@ -199,18 +257,7 @@ impl<W: Write + Seek> Recorder<W> {
         data: &[u8],
     ) -> Result<(), RecordError> {
         let channel_id = self.channel::<T>(topic)?;
-        self.sequence = self.sequence.wrapping_add(1);
-        self.writer
-            .write_to_known_channel(
-                &mcap::records::MessageHeader {
-                    channel_id,
-                    sequence: self.sequence,
-                    log_time: log_time_ns,
-                    publish_time: log_time_ns,
-                },
-                data,
-            )
-            .map_err(mcap_err(&self.what))
+        self.write(channel_id, log_time_ns, data)
     }
 
     /// Records a metadata record (`name`: key → value), e.g. the config.

@@ -16,9 +16,10 @@
 //!   cycles since the last fresh one (the controller died or stalled) —
 //!   detected at cycle `last + deadline + 1`, one cycle after the deadline;
 //! - a different controller instance heartbeats (the controller restarted);
-//! - a driver reports a fault or disconnect ([`Fault::DriverDead`]), or a
-//!   sensor's data is stale ([`Fault::Stale`]);
-//! - the E-stop input is active.
+//! - a driver reports a fault or disconnect, or its task ended
+//!   ([`Fault::DriverDead`]); a driver task stopped answering
+//!   ([`Fault::DriverLate`]); a sensor's data is stale ([`Fault::Stale`]);
+//! - an E-stop is engaged (the console's, or an E-stop input).
 //!
 //! The reason is latched (with its cycle and a text) until a re-arm, which
 //! is refused while any cause persists. What the safe state *is* (drives
@@ -42,10 +43,12 @@ pub enum SafeReason {
     DriverDead = 4,
     /// A sensor's data is stale.
     StaleData = 5,
-    /// The E-stop input is active.
+    /// An E-stop is engaged (the operator console or an E-stop input).
     EStop = 6,
     /// The daemon is shutting down (SIGTERM/SIGINT); never re-armed.
     Shutdown = 7,
+    /// A driver task stopped answering (hung).
+    DriverLate = 8,
 }
 
 impl SafeReason {
@@ -66,6 +69,7 @@ impl SafeReason {
             5 => Self::StaleData,
             6 => Self::EStop,
             7 => Self::Shutdown,
+            8 => Self::DriverLate,
             _ => return None,
         })
     }
@@ -81,6 +85,7 @@ impl SafeReason {
             Self::StaleData => "stale-data",
             Self::EStop => "e-stop",
             Self::Shutdown => "shutdown",
+            Self::DriverLate => "driver-late",
         }
     }
 }
@@ -146,6 +151,13 @@ pub enum Fault<'a> {
         /// The sensor.
         device: &'a str,
     },
+    /// A driver task stopped answering (hung, or far behind).
+    DriverLate {
+        /// The device.
+        device: &'a str,
+        /// Cycles it has owed a reply.
+        cycles: u64,
+    },
 }
 
 /// What the supervisor sees in one cycle.
@@ -153,8 +165,9 @@ pub enum Fault<'a> {
 pub struct CycleInput<'a> {
     /// The newest heartbeat received this cycle, if any.
     pub heartbeat: Option<Heartbeat>,
-    /// The E-stop input.
-    pub estop: bool,
+    /// An engaged E-stop: its source, e.g. `console` or `input estop-1`
+    /// (named in the trip's text as `e-stop (SOURCE)`).
+    pub estop: Option<&'a str>,
     /// Device faults seen this cycle.
     pub faults: &'a [Fault<'a>],
 }
@@ -316,7 +329,7 @@ impl Supervisor {
                 let may_arm = trip.reason != SafeReason::Shutdown
                     && hb.arm_epoch != 0
                     && hb.arm_epoch == epoch
-                    && !input.estop
+                    && input.estop.is_none()
                     && input.faults.is_empty();
                 if may_arm {
                     self.state = SafetyState::Armed {
@@ -337,8 +350,8 @@ impl Supervisor {
         controller: u64,
         input: &CycleInput<'_>,
     ) -> Option<(SafeReason, String)> {
-        if input.estop {
-            return Some((SafeReason::EStop, "E-stop input active".to_owned()));
+        if let Some(source) = input.estop {
+            return Some((SafeReason::EStop, format!("e-stop ({source}) engaged")));
         }
         if let Some(f) = input.faults.first() {
             return Some(match *f {
@@ -349,6 +362,10 @@ impl Supervisor {
                 Fault::Stale { device } => (
                     SafeReason::StaleData,
                     format!("data of `{device}` is stale"),
+                ),
+                Fault::DriverLate { device, cycles } => (
+                    SafeReason::DriverLate,
+                    format!("driver of `{device}` has not answered for {cycles} cycles"),
                 ),
             });
         }
@@ -499,13 +516,18 @@ mod tests {
     fn estop_and_faults_trip_and_block_re_arming() {
         let mut s = armed(10);
         let estop = CycleInput {
-            estop: true,
+            estop: Some("console"),
             ..beat(7, 3, 0)
         };
         assert_eq!(s.step(2, &estop), Transition::EnteredSafe);
         assert_eq!(s.epoch(), 2);
+        let SafetyState::Safe { trip, .. } = s.state() else {
+            panic!()
+        };
+        assert_eq!(trip.reason, SafeReason::EStop);
+        assert!(trip.detail.contains("e-stop (console)"), "{}", trip.detail);
         let held = CycleInput {
-            estop: true,
+            estop: Some("input estop"),
             ..beat(7, 4, 2)
         };
         assert_eq!(s.step(3, &held), Transition::None, "E-stop still held");
@@ -538,6 +560,27 @@ mod tests {
             matches!(s.state(), SafetyState::Safe { trip, .. } if trip.reason == SafeReason::DriverDead)
         );
         assert_eq!(s.trips(), 3);
+        // A hung driver: late, named, and re-arming refused while it is.
+        assert_eq!(s.step(9, &beat(7, 10, 4)), Transition::Armed);
+        let late = [Fault::DriverLate {
+            device: "wheel-3",
+            cycles: 1,
+        }];
+        let hung = CycleInput {
+            faults: &late,
+            ..beat(7, 11, 0)
+        };
+        assert_eq!(s.step(10, &hung), Transition::EnteredSafe);
+        let SafetyState::Safe { trip, .. } = s.state() else {
+            panic!()
+        };
+        assert_eq!(trip.reason, SafeReason::DriverLate);
+        assert!(trip.detail.contains("wheel-3"), "{}", trip.detail);
+        let still = CycleInput {
+            faults: &late,
+            ..beat(7, 12, 5)
+        };
+        assert_eq!(s.step(11, &still), Transition::None);
     }
 
     #[test]
@@ -554,12 +597,12 @@ mod tests {
 
     #[test]
     fn reason_codes_round_trip() {
-        for code in 1..=7 {
+        for code in 1..=8 {
             let r = SafeReason::from_code(code).unwrap();
             assert_eq!(r.code(), code);
             assert!(!r.as_str().is_empty());
         }
         assert_eq!(SafeReason::from_code(0), None);
-        assert_eq!(SafeReason::from_code(8), None);
+        assert_eq!(SafeReason::from_code(9), None);
     }
 }

@@ -98,6 +98,7 @@ pub struct SimCellBuilder {
     arms: Vec<ArmSpec>,
     forces: Vec<(String, ForceMount, SimForceParams)>,
     cobot: Option<CobotSpec>,
+    operator_inputs: Vec<(String, crate::SimOperatorInputParams)>,
     faults: Vec<(String, FaultSpec)>,
 }
 
@@ -114,6 +115,7 @@ impl SimCellBuilder {
             arms: Vec::new(),
             forces: Vec::new(),
             cobot: None,
+            operator_inputs: Vec::new(),
             faults: Vec::new(),
         }
     }
@@ -205,6 +207,18 @@ impl SimCellBuilder {
         self
     }
 
+    /// Adds a master input device held by the simulated operator
+    /// ([`crate::SimOperatorInput`]; faults apply to it by name).
+    #[must_use]
+    pub fn operator_input(
+        mut self,
+        name: impl Into<String>,
+        params: crate::SimOperatorInputParams,
+    ) -> Self {
+        self.operator_inputs.push((name.into(), params));
+        self
+    }
+
     /// Schedules a fault on a device.
     #[must_use]
     pub fn fault(mut self, device: impl Into<String>, fault: FaultSpec) -> Self {
@@ -263,6 +277,11 @@ impl SimCellBuilder {
             );
             devices.push((c.cylinder_name.clone(), DeviceClass::PowerCylinder));
         }
+        devices.extend(
+            self.operator_inputs
+                .iter()
+                .map(|o| (o.0.clone(), DeviceClass::OperatorInput)),
+        );
         let mut seen = BTreeSet::new();
         for (n, _) in &devices {
             if n.is_empty() {
@@ -513,7 +532,14 @@ impl SimCellBuilder {
             }
             None => None,
         };
+        let mut operator_inputs = Vec::new();
+        for (name, params) in &self.operator_inputs {
+            operator_inputs.push(crate::operator_input::OperatorInputPlant::new(
+                name, *params,
+            )?);
+        }
         let world = World {
+            operator_inputs,
             now: Timestamp::ZERO,
             scene: self.scene,
             pantilts,
@@ -651,6 +677,29 @@ impl SimCell {
             }
         }
         Err(no_such("joint drive", name))
+    }
+
+    /// The master input device named `name`.
+    ///
+    /// # Errors
+    /// [`SimError::NoSuchDevice`].
+    pub fn operator_input(&self, name: &str) -> Result<crate::SimOperatorInput, SimError> {
+        let world = self.shared();
+        let w = lock(&world);
+        let (idx, p) = w
+            .operator_inputs
+            .iter()
+            .enumerate()
+            .find(|(_, p)| p.name == name)
+            .ok_or_else(|| no_such("operator input", name))?;
+        let params = p.params;
+        drop(w);
+        Ok(crate::SimOperatorInput::of_cell(
+            self.shared(),
+            name,
+            params,
+            idx,
+        ))
     }
 
     /// The force/torque sensor named `name`.

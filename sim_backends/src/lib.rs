@@ -6,6 +6,7 @@ mod builder;
 mod camera;
 mod cobot;
 mod error;
+mod estop;
 pub mod fault;
 mod force;
 mod operator;
@@ -25,6 +26,7 @@ pub use builder::{ArmSpec, CobotSpec, ForceMount, JointSpec, MAX_TIMEOUT, SimCel
 pub use camera::{EXPOSURE_RANGE, GAIN_RANGE, SimCamera, SimCameraParams};
 pub use cobot::{CobotTruth, SimCobotParams, SimCylinder, SimWheel};
 pub use error::{FOLLOWING_ERROR, SimError};
+pub use estop::SimEStopInput;
 pub use fault::{FaultKind, FaultSpec, applies, fault_text};
 pub use force::{SimForceParams, SimForceSensor};
 pub use operator::{OperatorIntent, OperatorParams};

@@ -3,6 +3,12 @@
 //! (intent plus tremor and bias, see [`crate::OperatorIntent::Master`]) as
 //! a normalised [`MasterCommand`], sampled at the device's report rate on
 //! the cell's clock.
+//!
+//! Built by the cell ([`crate::SimCellBuilder::operator_input`], fetched
+//! with [`SimCell::operator_input`]), the device takes the cell's faults
+//! by name: `disconnect`, `timeout` and `device-fault` fail every read,
+//! `nan` fails it with [`hotcell_hal::ErrorKind::InvalidData`], `latency`
+//! stamps samples `delay` earlier, `stuck` freezes the command.
 
 use hotcell_hal::operator::{Buttons, MasterCommand, MasterSample, OperatorInput};
 use hotcell_hal::{Device, DeviceClass, DeviceInfo, ErrorType, Health, Timestamp};
@@ -10,6 +16,7 @@ use nalgebra::Vector6;
 use serde::Deserialize;
 
 use crate::error::SimError;
+use crate::fault::Faults;
 use crate::world::{Shared, SimCell, lock};
 
 /// Parameters of the simulated master input device.
@@ -79,6 +86,34 @@ fn shape(n: f64, d: f64) -> f64 {
     }
 }
 
+/// A master input device of the cell's world: its faults and its last
+/// sample (what a `stuck` fault freezes).
+#[derive(Debug)]
+pub(crate) struct OperatorInputPlant {
+    pub(crate) name: String,
+    pub(crate) params: SimOperatorInputParams,
+    pub(crate) faults: Faults,
+    last: Option<MasterSample>,
+}
+
+impl OperatorInputPlant {
+    pub(crate) fn new(name: &str, params: SimOperatorInputParams) -> Result<Self, SimError> {
+        params.validate(name)?;
+        Ok(Self {
+            name: name.to_owned(),
+            params,
+            faults: Faults::default(),
+            last: None,
+        })
+    }
+}
+
+/// How long a read waits before a `timeout` fault reports: four report
+/// periods.
+fn timeout_of(p: &SimOperatorInputParams) -> core::time::Duration {
+    core::time::Duration::from_nanos(p.period_ns().saturating_mul(4))
+}
+
 /// A handle on the simulated master input device, implementing
 /// [`OperatorInput`]. Its buttons are never pressed.
 #[derive(Debug, Clone)]
@@ -86,6 +121,8 @@ pub struct SimOperatorInput {
     world: Shared,
     name: String,
     params: SimOperatorInputParams,
+    /// The cell's plant (faults), when the cell built the device.
+    plant: Option<usize>,
 }
 
 impl SimOperatorInput {
@@ -106,7 +143,23 @@ impl SimOperatorInput {
             world: cell.shared(),
             name,
             params,
+            plant: None,
         })
+    }
+
+    /// The cell's device `idx` (checked parameters).
+    pub(crate) fn of_cell(
+        world: Shared,
+        name: &str,
+        params: SimOperatorInputParams,
+        idx: usize,
+    ) -> Self {
+        Self {
+            world,
+            name: name.to_owned(),
+            params,
+            plant: Some(idx),
+        }
     }
 
     /// The parameters.
@@ -125,19 +178,44 @@ impl Device for SimOperatorInput {
         crate::world::sim_info(&self.name, DeviceClass::OperatorInput, "sim 6-DOF master")
     }
     fn health(&mut self) -> Health {
-        Health::Ok
+        let Some(i) = self.plant else {
+            return Health::Ok;
+        };
+        let w = lock(&self.world);
+        let Some(p) = w.operator_inputs.get(i) else {
+            return Health::Ok;
+        };
+        crate::pantilt::health_of(p.faults.gate(w.now, &p.name, timeout_of(&p.params)))
     }
 }
 
 impl OperatorInput for SimOperatorInput {
     fn read(&mut self) -> Result<MasterSample, SimError> {
-        let w = lock(&self.world);
+        let mut w = lock(&self.world);
         let now = w.now;
         let period = self.params.period_ns();
         let sequence = now.as_nanos() / period;
-        let stamp = Timestamp::from_nanos(sequence * period);
+        let mut stamp = Timestamp::from_nanos(sequence * period);
+        if let Some(p) = self.plant.and_then(|i| w.operator_inputs.get(i)) {
+            p.faults.gate(now, &p.name, timeout_of(&p.params))?;
+            if p.faults.nan(now) {
+                return Err(SimError::InvalidData {
+                    device: p.name.clone(),
+                    what: "master command",
+                });
+            }
+            if p.faults.stuck(now)
+                && let Some(last) = p.last
+            {
+                return Ok(MasterSample {
+                    age: now.saturating_since(last.stamp),
+                    ..last
+                });
+            }
+            let lat_ns = (p.faults.latency(now) * 1e9) as u64;
+            stamp = Timestamp::from_nanos((sequence * period).saturating_sub(lat_ns));
+        }
         let v = w.operator.master_command(stamp.as_secs_f64());
-        drop(w);
         let p = &self.params;
         let d = p.deadband;
         let n = Vector6::from_fn(|i, _| {
@@ -148,12 +226,17 @@ impl OperatorInput for SimOperatorInput {
             };
             shape(v[i] / fs, d)
         });
-        Ok(MasterSample {
+        let sample = MasterSample {
             stamp,
             age: now.saturating_since(stamp),
             sequence,
             command: MasterCommand::saturating_from_vector6(&n, Buttons::NONE),
-        })
+        };
+        if let Some(p) = self.plant.and_then(|i| w.operator_inputs.get_mut(i)) {
+            p.last = Some(sample);
+        }
+        drop(w);
+        Ok(sample)
     }
 }
 
@@ -260,5 +343,58 @@ mod tests {
             let e = SimOperatorInput::new(&c, "m", bad).unwrap_err();
             assert!(matches!(e, SimError::Build(_)), "{e}");
         }
+    }
+
+    #[test]
+    fn the_cell_builds_it_and_its_faults_apply() {
+        use hotcell_hal::{Error as _, ErrorKind};
+
+        use crate::{FaultKind, FaultSpec};
+        let fault = |kind, at| FaultSpec {
+            kind,
+            at,
+            duration: Some(0.02),
+        };
+        let c = SimCell::builder(5)
+            .operator_input("master", SimOperatorInputParams::default())
+            .fault("master", fault(FaultKind::Disconnect, 0.02))
+            .fault("master", fault(FaultKind::Nan, 0.06))
+            .fault("master", fault(FaultKind::Stuck, 0.1))
+            .build()
+            .unwrap();
+        assert!(c.operator_input("nope").is_err());
+        let mut m = c.operator_input("master").unwrap();
+        assert_eq!(m.info().class, DeviceClass::OperatorInput);
+        c.set_operator_intent(OperatorIntent::Master(Vector6::new(
+            0.05, 0.0, 0.0, 0.0, 0.0, 0.0,
+        )));
+        let mut kinds = Vec::new();
+        let mut frozen = Vec::new();
+        for _ in 0..140 {
+            c.step(Duration::from_millis(1));
+            let t = c.now().as_secs_f64();
+            match m.read() {
+                Ok(s) if (0.1..0.12).contains(&t) => frozen.push(s),
+                Ok(_) => {}
+                Err(e) => kinds.push((t, e.kind())),
+            }
+            if (0.025..0.035).contains(&t) {
+                assert_eq!(m.health(), Health::Disconnected);
+            }
+        }
+        assert!(kinds.iter().all(|(t, k)| (0.02..0.04).contains(t)
+            && *k == ErrorKind::Disconnected
+            || (0.06..0.08).contains(t) && *k == ErrorKind::InvalidData));
+        assert!(kinds.iter().any(|(_, k)| *k == ErrorKind::Disconnected));
+        assert!(kinds.iter().any(|(_, k)| *k == ErrorKind::InvalidData));
+        assert!(frozen.len() > 10);
+        assert!(frozen.windows(2).all(|w| w[0].command == w[1].command));
+        assert!(frozen.last().unwrap().age > Duration::from_millis(15));
+        assert_eq!(m.health(), Health::Ok);
+        // A fault that does not apply is refused.
+        assert!(
+            c.inject("master", fault(FaultKind::NoiseBurst { sigma: 1.0 }, 0.2))
+                .is_err()
+        );
     }
 }

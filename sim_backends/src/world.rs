@@ -69,6 +69,7 @@ pub(crate) struct World {
     pub(crate) forces: Vec<ForcePlant>,
     pub(crate) cobot: Option<CobotPlant>,
     pub(crate) operator: Operator,
+    pub(crate) operator_inputs: Vec<crate::operator_input::OperatorInputPlant>,
 }
 
 impl World {
@@ -357,6 +358,9 @@ fn faults_of<'w>(w: &'w mut World, name: &str) -> Option<&'w mut Faults> {
         if let Some(j) = a.joints.iter_mut().find(|j| j.name == name) {
             return Some(&mut j.faults);
         }
+    }
+    if let Some(p) = w.operator_inputs.iter_mut().find(|p| p.name == name) {
+        return Some(&mut p.faults);
     }
     if let Some(c) = &mut w.cobot {
         return c.faults_of(name);

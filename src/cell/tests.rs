@@ -24,8 +24,8 @@ fn the_reference_cell_builds_with_every_device() {
         let c = config::parse(text, file).unwrap();
         let cell = build_sim(&c).unwrap_or_else(|e| panic!("{e}"));
         let inv = cell.inventory();
-        assert_eq!(inv.len(), 25);
-        assert_eq!(cell.sim().devices().len(), 25);
+        assert_eq!(inv.len(), 26);
+        assert_eq!(cell.sim().devices().len(), 26);
         let names = |v: &[DeviceEntry]| v.iter().map(|e| e.name.clone()).collect::<Vec<_>>();
         assert_eq!(names(&inv.arms), ["arm"]);
         assert_eq!(
@@ -59,6 +59,7 @@ fn the_reference_cell_builds_with_every_device() {
             ]
         );
         assert_eq!(names(&inv.cylinders), ["cobot-cylinder"]);
+        assert_eq!(names(&inv.operator_inputs), ["master"]);
         for (class, entry) in inv.iter() {
             assert_eq!(entry.backend, BackendKind::Sim);
             assert_eq!(
@@ -177,7 +178,8 @@ fn a_cell_with_real_backends_is_refused_clearly() {
     let c = config::parse(REAL_CELL, "config/example-real-cell.toml").unwrap();
     assert!(c.has_real_backends());
     let inv = Inventory::from_config(&c);
-    assert_eq!(inv.len(), 25);
+    assert_eq!(inv.len(), 26);
+    assert_eq!(inv.operator_inputs[0].backend, BackendKind::Evdev);
     assert_eq!(inv.pan_tilts[0].backend, BackendKind::PtuFlir);
     assert_eq!(inv.force_sensors[1].backend, BackendKind::Netft);
     let e = build_sim(&c).unwrap_err();
@@ -190,4 +192,47 @@ fn a_cell_with_real_backends_is_refused_clearly() {
     );
     assert_eq!(health_note(BackendKind::Netft), REAL_BACKEND_NOTE);
     assert!(health_note(BackendKind::Sim).starts_with("not opened"));
+}
+
+#[test]
+fn the_sim_operator_input_is_built_from_the_config_and_takes_its_faults() {
+    use hotcell_hal::ErrorKind;
+    use hotcell_hal::operator::OperatorInput;
+    use hotcell_sim::OperatorIntent;
+    let text = format!(
+        "{SIM_CELL}\n[[fault]]\ndevice = \"master\"\nkind = \"nan\"\nat = 0.05\nduration = 0.05\n\n\
+         [[fault]]\ndevice = \"master\"\nkind = \"disconnect\"\nat = 0.2\n"
+    );
+    let c = config::parse(&text, "sim-cell+fault.toml").unwrap();
+    let cell = build_sim(&c).unwrap();
+    let sim = cell.sim();
+    assert_eq!(
+        cell.inventory().find("master").map(|(c, _)| c),
+        Some(DeviceClass::OperatorInput)
+    );
+    let mut m = sim.operator_input("master").unwrap();
+    // The config's parameters: 125 Hz, 0.1 m/s full scale.
+    sim.set_operator_intent(OperatorIntent::Master(nalgebra::Vector6::new(
+        0.05, 0.0, 0.0, 0.0, 0.0, 0.0,
+    )));
+    let mut seen = Vec::new();
+    for _ in 0..250 {
+        sim.step(Duration::from_millis(1));
+        let t = sim.now().as_secs_f64();
+        match m.read() {
+            Ok(s) => {
+                assert!(t < 0.05 || (0.1..0.2).contains(&t), "{t}");
+                assert_eq!(s.stamp.as_nanos() % 8_000_000, 0);
+                let vx = s.command.to_vector6()[0];
+                assert!((vx - 0.5).abs() < 0.2, "{vx}");
+            }
+            Err(e) => seen.push((t >= 0.2, hotcell_hal::Error::kind(&e))),
+        }
+    }
+    assert!(seen.contains(&(false, ErrorKind::InvalidData)), "{seen:?}");
+    assert!(seen.contains(&(true, ErrorKind::Disconnected)), "{seen:?}");
+    assert_eq!(
+        cell.health(DeviceClass::OperatorInput, "master"),
+        Ok(Health::Disconnected)
+    );
 }

@@ -441,7 +441,7 @@ fn the_shipped_configs_load() {
         (REAL_CELL, "config/example-real-cell.toml"),
     ] {
         let c = parse(text, file).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(c.devices().len(), 25, "{file}");
+        assert_eq!(c.devices().len(), 26, "{file}");
         for (class, n) in [
             (DeviceClass::Arm, 1),
             (DeviceClass::Servo, 6),
@@ -451,6 +451,7 @@ fn the_shipped_configs_load() {
             (DeviceClass::ForceSensor, 2),
             (DeviceClass::SteeredWheel, 6),
             (DeviceClass::PowerCylinder, 1),
+            (DeviceClass::OperatorInput, 1),
         ] {
             assert_eq!(count(&c, class), n, "{file}: {class}");
         }
@@ -867,4 +868,255 @@ fn v4l2_and_file_camera_backends_parse_and_are_checked_where_they_are() {
     assert!(e.to_string().contains("`path` must name"), "{e}");
     let e = err(&with_extra(&file.replace(", fps = 15", "")));
     assert_eq!(e.kind(), ConfigErrorKind::MissingField, "{e}");
+}
+
+/// `[[operator_input]]` named `name` with `backend`, appended to `BASE`:
+/// its backend table is on line [`OI_LINE`], column 11.
+fn operator_input(name: &str, backend: &str) -> String {
+    with_extra(&format!(
+        "[[operator_input]]\nname = \"{name}\"\nbackend = {backend}\n"
+    ))
+}
+
+/// The line of [`operator_input`]'s backend.
+fn oi_line() -> usize {
+    BASE.lines().count() + 4
+}
+
+#[test]
+fn a_sim_operator_input_parses_and_is_listed() {
+    let c = parse(
+        &operator_input(
+            "master",
+            r#"{ kind = "sim", rate = 250.0, linear_full_scale = 0.2, deadband = 0.1 }"#,
+        ),
+        "test.toml",
+    )
+    .unwrap();
+    let d = c.device("master").unwrap();
+    assert_eq!(
+        (d.class, d.backend),
+        (DeviceClass::OperatorInput, BackendKind::Sim)
+    );
+    assert!(!c.has_real_backends());
+    let OperatorInputBackend::Sim(p) = c.operator_input[0].get_ref().backend.get_ref() else {
+        panic!("not sim");
+    };
+    assert_eq!(
+        *p,
+        SimOperatorInputParams {
+            rate: 250.0,
+            linear_full_scale: 0.2,
+            deadband: 0.1,
+            ..SimOperatorInputParams::default()
+        }
+    );
+    assert_eq!(c.operator_input[0].get_ref().evdev_config().unwrap(), None);
+    // The base's fault is on `cam`; one on the operator input is accepted.
+    let text = operator_input("master", r#"{ kind = "sim" }"#)
+        + "[[fault]]\ndevice = \"master\"\nkind = \"disconnect\"\n";
+    assert_eq!(parse(&text, "test.toml").unwrap().fault.len(), 2);
+}
+
+#[test]
+fn sim_operator_input_errors_name_the_field() {
+    for (backend, field) in [
+        (r#"{ kind = "sim", rate = 0.0 }"#, "`rate`"),
+        (
+            r#"{ kind = "sim", angular_full_scale = -1.0 }"#,
+            "`angular_full_scale`",
+        ),
+        (r#"{ kind = "sim", deadband = 1.0 }"#, "`deadband`"),
+        (r#"{ kind = "sim", deadband = nan }"#, "`deadband`"),
+    ] {
+        let e = err(&operator_input("master", backend));
+        assert_at(&e, ConfigErrorKind::InvalidValue, oi_line(), 11);
+        let m = e.to_string();
+        assert!(
+            m.contains("operator_input `master`: sim backend") && m.contains(field),
+            "{m}"
+        );
+    }
+    let e = err(&operator_input("master", r#"{ kind = "sim", rat = 1.0 }"#));
+    assert_eq!(e.kind(), ConfigErrorKind::UnknownField, "{e}");
+    let e = err(&operator_input("master", r#"{ kind = "hid" }"#));
+    assert_eq!(e.kind(), ConfigErrorKind::UnknownVariant, "{e}");
+    assert!(e.to_string().contains("evdev"), "{e}");
+    let e = err(&operator_input("cam", r#"{ kind = "sim" }"#));
+    assert_eq!(e.kind(), ConfigErrorKind::DuplicateName, "{e}");
+    // A noise burst does not apply to an operator input.
+    let text = operator_input("master", r#"{ kind = "sim" }"#)
+        + "[[fault]]\ndevice = \"master\"\nkind = \"noise-burst\"\nsigma = 1.0\n";
+    let e = err(&text);
+    assert!(
+        e.to_string()
+            .contains("a `noise-burst` fault does not apply to an operator input"),
+        "{e}"
+    );
+}
+
+#[test]
+fn an_evdev_operator_input_becomes_the_driver_config() {
+    use hotcell_drivers::evdev::map::{AxisBinding, AxisMap, code};
+    use hotcell_drivers::evdev::{DEFAULT_PATH, EvdevConfig};
+    let c = parse(&operator_input("sm", r#"{ kind = "evdev" }"#), "test.toml").unwrap();
+    assert!(c.has_real_backends());
+    assert_eq!(c.device("sm").unwrap().backend, BackendKind::Evdev);
+    assert_eq!(BackendKind::Evdev.to_string(), "evdev");
+    let e = c.operator_input[0]
+        .get_ref()
+        .evdev_config()
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        e,
+        EvdevConfig {
+            name: "sm".into(),
+            ..EvdevConfig::default()
+        }
+    );
+    assert_eq!(e.path, std::path::PathBuf::from(DEFAULT_PATH));
+
+    let c = parse(
+        &operator_input(
+            "stick",
+            r#"{ kind = "evdev", path = "/dev/input/event7", device = "joystick", deadband = 0.1, scale = 2.0, axes = { vz = { code = 2, invert = true }, wz = { code = 5, scale = 0.5 } }, unmapped = ["vy"], buttons = [288], rel_full_scale = 100.0, rel_hold = 0.1, max_age = 0.0, reopen_interval = 1.0, grab = false }"#,
+        ),
+        "test.toml",
+    )
+    .unwrap();
+    let e = c.operator_input[0]
+        .get_ref()
+        .evdev_config()
+        .unwrap()
+        .unwrap();
+    let b = |code, invert, scale| AxisBinding {
+        code,
+        invert,
+        deadband: 0.1,
+        scale,
+    };
+    assert_eq!(
+        e,
+        EvdevConfig {
+            name: "stick".into(),
+            path: "/dev/input/event7".into(),
+            axes: AxisMap([
+                Some(b(code::X, false, 2.0)),
+                None,
+                Some(b(code::Z, true, 2.0)),
+                None,
+                None,
+                Some(b(code::RZ, false, 0.5)),
+            ]),
+            buttons: vec![code::BTN_TRIGGER],
+            rel_full_scale: 100.0,
+            rel_hold: Duration::from_millis(100),
+            max_age: None,
+            reopen_interval: Duration::from_secs(1),
+            grab: false,
+        }
+    );
+    // The joystick's own buttons by default.
+    let c = parse(
+        &operator_input("stick", r#"{ kind = "evdev", device = "joystick" }"#),
+        "test.toml",
+    )
+    .unwrap();
+    let e = c.operator_input[0]
+        .get_ref()
+        .evdev_config()
+        .unwrap()
+        .unwrap();
+    assert_eq!(e.buttons, [code::BTN_TRIGGER, code::BTN_THUMB]);
+    assert_eq!(e.axes, AxisMap::joystick());
+}
+
+#[test]
+fn evdev_operator_input_errors_name_the_field() {
+    let many: Vec<String> = (0..33).map(|k| (0x100 + k).to_string()).collect();
+    let many = format!(r#"{{ kind = "evdev", buttons = [{}] }}"#, many.join(", "));
+    for (backend, field) in [
+        (
+            r#"{ kind = "evdev", deadband = 1.5 }"#,
+            "`deadband` = 1.5 must be in [0, 1)",
+        ),
+        (r#"{ kind = "evdev", deadband = -0.1 }"#, "`deadband`"),
+        (r#"{ kind = "evdev", scale = 0.0 }"#, "`scale`"),
+        (
+            r#"{ kind = "evdev", rel_full_scale = inf }"#,
+            "`rel_full_scale`",
+        ),
+        (r#"{ kind = "evdev", rel_hold = 0.0 }"#, "`rel_hold`"),
+        (r#"{ kind = "evdev", max_age = 7200.0 }"#, "`max_age`"),
+        (r#"{ kind = "evdev", path = " " }"#, "`path`"),
+        (
+            r#"{ kind = "evdev", axes = { vq = { code = 1 } } }"#,
+            "unknown component `vq`",
+        ),
+        (
+            r#"{ kind = "evdev", axes = { vx = { code = 0, deadband = 2.0 } } }"#,
+            "`axes.vx.deadband` = 2 must be in [0, 1)",
+        ),
+        (
+            r#"{ kind = "evdev", unmapped = ["vx", "vy", "vz", "wx", "wy", "wz"] }"#,
+            "`axes`: no command component",
+        ),
+        (
+            r#"{ kind = "evdev", axes = { vx = { code = 0 } }, unmapped = ["vx"] }"#,
+            "`vx` is both",
+        ),
+        (many.as_str(), "`buttons`: 33 buttons"),
+    ] {
+        let e = err(&operator_input("sm", backend));
+        assert_at(&e, ConfigErrorKind::InvalidValue, oi_line(), 11);
+        let m = e.to_string();
+        assert!(
+            m.contains("operator_input `sm`: evdev backend") && m.contains(field),
+            "{field}: {m}"
+        );
+    }
+    let e = err(&operator_input(
+        "sm",
+        r#"{ kind = "evdev", device = "wiimote" }"#,
+    ));
+    assert_eq!(e.kind(), ConfigErrorKind::UnknownVariant, "{e}");
+    let e = err(&operator_input(
+        "sm",
+        r#"{ kind = "evdev", dedband = 0.1 }"#,
+    ));
+    assert_eq!(e.kind(), ConfigErrorKind::UnknownField, "{e}");
+    // Faults go to simulated devices only.
+    let text = operator_input("sm", r#"{ kind = "evdev" }"#)
+        + "[[fault]]\ndevice = \"sm\"\nkind = \"disconnect\"\n";
+    let e = err(&text);
+    assert!(
+        e.to_string()
+            .contains("only be injected into simulated devices"),
+        "{e}"
+    );
+}
+
+#[test]
+fn the_shipped_operator_inputs() {
+    let c = parse(SIM_CELL, "config/sim-cell.toml").unwrap();
+    let o = c.operator_input[0].get_ref();
+    assert_eq!(o.name(), "master");
+    assert_eq!(
+        *o.backend.get_ref(),
+        OperatorInputBackend::Sim(SimOperatorInputParams::default())
+    );
+    let c = parse(REAL_CELL, "config/example-real-cell.toml").unwrap();
+    let e = c.operator_input[0]
+        .get_ref()
+        .evdev_config()
+        .unwrap()
+        .unwrap();
+    assert_eq!(
+        e,
+        hotcell_drivers::evdev::EvdevConfig {
+            name: "spacemouse".into(),
+            ..hotcell_drivers::evdev::EvdevConfig::default()
+        }
+    );
 }

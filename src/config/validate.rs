@@ -30,6 +30,7 @@ use super::{
     PanTiltConfig, PelcoDBackend, Pose, ProjectorBackend, ProjectorConfig, ScenePrimitiveConfig,
     ShapeKind, ToolConfig, ValueError,
 };
+use super::{EvdevDeviceMap, OperatorInputBackend, OperatorInputConfig};
 
 /// How a number must be.
 #[derive(Clone, Copy)]
@@ -167,6 +168,7 @@ const fn class_name(c: DeviceClass) -> &'static str {
         DeviceClass::ForceSensor => "force sensor",
         DeviceClass::SteeredWheel => "steered wheel",
         DeviceClass::PowerCylinder => "power cylinder",
+        DeviceClass::OperatorInput => "operator input",
         _ => "device",
     }
 }
@@ -1145,6 +1147,9 @@ impl CellConfig {
             }
         };
         note(self.check_cell());
+        if let Some(i) = &self.inspection {
+            note(i.get_ref().check(i.span()));
+        }
         note(self.check_names());
         for a in &self.arm {
             note(a.get_ref().check());
@@ -1181,6 +1186,9 @@ impl CellConfig {
         note(self.check_canopen());
         note(self.scene_geometry().map(drop));
         note(self.check_operator());
+        for o in &self.operator_input {
+            note(o.get_ref().check());
+        }
         for f in &self.fault {
             note(self.check_fault(f.get_ref()));
         }
@@ -1404,12 +1412,165 @@ impl CellConfig {
             return Err(ValueError::invalid(
                 f.kind.span(),
                 format!(
-                    "fault on `{name}`: a `{}` fault does not apply to a {}",
+                    "fault on `{name}`: a `{}` fault does not apply to {}",
                     spec.kind.name(),
-                    class_name(decl.class)
+                    a_class(decl.class)
                 ),
             ));
         }
         Ok(())
+    }
+}
+
+impl OperatorInputConfig {
+    /// The evdev driver's configuration (`None` for another backend):
+    /// the layout's axis map with the backend's `deadband`, `scale`,
+    /// `axes` and `unmapped` applied, and its timings.
+    ///
+    /// # Errors
+    /// [`ValueError`] at the backend naming the device and the field: a
+    /// deadband outside `[0, 1)`, a scale, full scale or time that is not
+    /// positive, an unknown component, no component mapped, more than 32
+    /// buttons, an empty path.
+    pub fn evdev_config(&self) -> Result<Option<hotcell_drivers::evdev::EvdevConfig>, ValueError> {
+        use hotcell_drivers::evdev::map::{AxisBinding, AxisMap, COMPONENTS, code};
+        use hotcell_drivers::evdev::{DEFAULT_PATH, EvdevConfig, EvdevError};
+
+        let OperatorInputBackend::Evdev(b) = self.backend.get_ref() else {
+            return Ok(None);
+        };
+        let name = self.name.get_ref();
+        let span = self.backend.span();
+        let owner = format!("operator_input `{name}`: evdev backend");
+        let bad = |m: String| ValueError::invalid(span.clone(), format!("{owner}: {m}"));
+        let mut fields = Vec::new();
+        fields.extend(b.deadband.map(|v| ("deadband", v, Rule::NonNegative)));
+        fields.extend(b.scale.map(|v| ("scale", v, Rule::Positive)));
+        fields.extend(
+            b.rel_full_scale
+                .map(|v| ("rel_full_scale", v, Rule::Positive)),
+        );
+        fields.extend(b.rel_hold.map(|v| ("rel_hold", v, Rule::Positive)));
+        fields.extend(b.max_age.map(|v| ("max_age", v, Rule::NonNegative)));
+        fields.extend(
+            b.reopen_interval
+                .map(|v| ("reopen_interval", v, Rule::Positive)),
+        );
+        for a in b.axes.values() {
+            fields.extend(a.deadband.map(|v| ("axes deadband", v, Rule::NonNegative)));
+            fields.extend(a.scale.map(|v| ("axes scale", v, Rule::Positive)));
+        }
+        check_all(&span, &owner, &fields)?;
+        let fraction = |field: String, v: Option<f64>| match v {
+            Some(v) if v >= 1.0 => Err(bad(format!("`{field}` = {v} must be in [0, 1)"))),
+            _ => Ok(()),
+        };
+        fraction("deadband".into(), b.deadband)?;
+        for (c, a) in &b.axes {
+            fraction(format!("axes.{c}.deadband"), a.deadband)?;
+        }
+        for (field, v) in [
+            ("rel_hold", b.rel_hold),
+            ("max_age", b.max_age),
+            ("reopen_interval", b.reopen_interval),
+        ] {
+            if let Some(v) = v
+                && v > 3600.0
+            {
+                return Err(bad(format!("`{field}` = {v} s must be at most 3600")));
+            }
+        }
+        let (mut axes, buttons) = match b.device {
+            EvdevDeviceMap::Spacemouse => (AxisMap::spacemouse(), vec![code::BTN_0, code::BTN_1]),
+            EvdevDeviceMap::Joystick => (
+                AxisMap::joystick(),
+                vec![code::BTN_TRIGGER, code::BTN_THUMB],
+            ),
+        };
+        for binding in axes.0.iter_mut().flatten() {
+            binding.deadband = b.deadband.unwrap_or(binding.deadband);
+            binding.scale = b.scale.unwrap_or(binding.scale);
+        }
+        let component = |c: &str, field: &str| {
+            COMPONENTS.iter().position(|k| *k == c).ok_or_else(|| {
+                bad(format!(
+                    "`{field}`: unknown component `{c}` (one of {})",
+                    COMPONENTS.join(", ")
+                ))
+            })
+        };
+        for (c, a) in &b.axes {
+            let i = component(c, "axes")?;
+            let base = AxisBinding::new(a.code);
+            axes.0[i] = Some(AxisBinding {
+                code: a.code,
+                invert: a.invert,
+                deadband: a.deadband.or(b.deadband).unwrap_or(base.deadband),
+                scale: a.scale.or(b.scale).unwrap_or(base.scale),
+            });
+        }
+        for c in &b.unmapped {
+            let i = component(c, "unmapped")?;
+            if b.axes.contains_key(c) {
+                return Err(bad(format!("`{c}` is both in `axes` and `unmapped`")));
+            }
+            axes.0[i] = None;
+        }
+        let path = b.path.clone().unwrap_or_else(|| DEFAULT_PATH.to_owned());
+        if path.trim().is_empty() {
+            return Err(bad("`path` must not be empty".into()));
+        }
+        let defaults = EvdevConfig::default();
+        let secs = |v: Option<f64>, d: core::time::Duration| {
+            v.map_or(d, core::time::Duration::from_secs_f64)
+        };
+        let config = EvdevConfig {
+            name: name.clone(),
+            path: path.into(),
+            axes,
+            buttons: b.buttons.clone().unwrap_or(buttons),
+            rel_full_scale: b.rel_full_scale.unwrap_or(defaults.rel_full_scale),
+            rel_hold: secs(b.rel_hold, defaults.rel_hold),
+            max_age: match b.max_age {
+                None => defaults.max_age,
+                Some(0.0) => None,
+                Some(v) => Some(core::time::Duration::from_secs_f64(v)),
+            },
+            reopen_interval: secs(b.reopen_interval, defaults.reopen_interval),
+            grab: b.grab.unwrap_or(defaults.grab),
+        };
+        config.validate().map_err(|e| match e {
+            EvdevError::Config { field, why, .. } => bad(format!("`{field}`: {why}")),
+            other => bad(other.to_string()),
+        })?;
+        Ok(Some(config))
+    }
+
+    fn check(&self) -> Result<(), ValueError> {
+        let name = self.name.get_ref();
+        let span = self.backend.span();
+        match self.backend.get_ref() {
+            OperatorInputBackend::Sim(p) => {
+                let owner = format!("operator_input `{name}`: sim backend");
+                check_all(
+                    &span,
+                    &owner,
+                    &[
+                        ("rate", p.rate, Rule::Positive),
+                        ("linear_full_scale", p.linear_full_scale, Rule::Positive),
+                        ("angular_full_scale", p.angular_full_scale, Rule::Positive),
+                        ("deadband", p.deadband, Rule::NonNegative),
+                    ],
+                )?;
+                if p.deadband >= 1.0 {
+                    return Err(ValueError::invalid(
+                        span,
+                        format!("{owner}: `deadband` = {} must be in [0, 1)", p.deadband),
+                    ));
+                }
+                Ok(())
+            }
+            OperatorInputBackend::Evdev(_) => self.evdev_config().map(drop),
+        }
     }
 }

@@ -3,9 +3,14 @@
 //! `sl-base` projector's dots on a flat board held at 12 poses in front of
 //! `sl-base-camera` (config/sim-cell.toml), detected by our dot detector.
 //! The board's dot positions (the object points, in the board's frame) are
-//! where the projector rays meet it, from the simulator's geometry; each
-//! detection is labelled with its dot by the nearest predicted image (a
-//! real calibration labels them by the grid's topology).
+//! where the projector rays meet it, from the simulator's geometry (the
+//! target's layout, as a printed target's is known); each detection is
+//! labelled with its dot from the image layout alone
+//! (`perception::grid::label_grid`: no intrinsics, no pose), and every
+//! label is checked against the simulator's ground truth. A view whose grid
+//! is cut (by the board's edge or the floor) is refused by the labelling
+//! and dropped, as a real calibration drops a view whose target is not
+//! found whole; at least 10 of the 12 must remain.
 //!
 //! The dots cover the image's central ±0.2 rad only (the projector rides
 //! with the camera), so the radial terms are weakly determined there: the
@@ -19,8 +24,9 @@ use core::time::Duration;
 
 use hotcell::cell::{SimCellHandle, build_sim};
 use hotcell::config;
-use hotcell_controllers::perception::PerceptionConfig;
 use hotcell_controllers::perception::detect::Detector;
+use hotcell_controllers::perception::grid::{GridConfig, label_grid};
+use hotcell_controllers::perception::{PerceptionConfig, PerceptionError};
 use hotcell_hal::camera::{Camera, CameraCalibration, CameraIntrinsics};
 use hotcell_hal::projector::Projector;
 use hotcell_sim::scene::Shape;
@@ -42,7 +48,7 @@ fn cell() -> SimCellHandle {
 fn view(
     handle: &SimCellHandle,
     cam_from_board: &Isometry3<f64>,
-) -> (Vec<Point3f>, Vec<Point2f>, Vec<f64>) {
+) -> Option<(Vec<Point3f>, Vec<Point2f>, Vec<f64>)> {
     let sim = handle.sim();
     let world_from_cam = sim.optical_pose(CAMERA).unwrap();
     let world_from_board = world_from_cam * cam_from_board;
@@ -67,37 +73,59 @@ fn view(
         .iter()
         .map(|d| (d.centroid, d.covariance.trace()))
         .collect();
+    // Labels from the layout of the detections alone.
+    let centroids: Vec<Point2<f64>> = detections.iter().map(|d| d.0).collect();
+    let labels = label_grid(
+        &centroids,
+        pattern.rows(),
+        pattern.cols(),
+        &GridConfig::default(),
+    );
+    // A grid the layout does not determine (cut by the board's edge or
+    // the floor) is refused, and the view dropped, as a real calibration
+    // drops a view whose target is not found whole.
+    let labels = match labels {
+        Ok(l) => l,
+        Err(PerceptionError::GridNotFound { reason }) => {
+            println!("  view dropped: {reason}");
+            proj.set_enabled(false).unwrap();
+            return None;
+        }
+        Err(e) => panic!("{e}"),
+    };
     let world_from_proj = sim.optical_pose(PROJECTOR).unwrap();
     let origin = Point3::from(world_from_proj.translation.vector);
     let cam_origin = Point3::from(world_from_cam.translation.vector);
     let board = sim.with_scene(|s| s.index_of("pipe").unwrap());
     let (mut obj, mut img, mut var) = (Vec::new(), Vec::new(), Vec::new());
     sim.with_scene(|s| {
-        for d in pattern.dots() {
+        for (&(q, v), label) in detections.iter().zip(&labels) {
+            let Some(l) = label else { continue };
+            let d = pattern.dot(l.row, l.col).unwrap();
             let dir = Unit::new_normalize(world_from_proj.rotation * d.ray.into_inner());
-            let Some(hit) = s
+            let hit = s
                 .raycast(&origin, &dir, f64::INFINITY)
                 .filter(|h| h.primitive == board && s.is_visible(&cam_origin, &h.point))
-            else {
-                continue;
-            };
-            let Some(px) = k.project(&(world_from_cam.inverse() * hit.point)) else {
-                continue;
-            };
-            let near = detections
-                .iter()
-                .min_by(|a, b| (a.0 - px).norm().total_cmp(&(b.0 - px).norm()))
-                .filter(|q| (q.0 - px).norm() < 2.0);
-            if let Some(&(q, v)) = near {
-                let b = world_from_board.inverse() * hit.point;
-                obj.push(Point3f::new(b.x as f32, b.y as f32, 0.0));
-                img.push(Point2f::new(q.x as f32, q.y as f32));
-                var.push(v);
-            }
+                .unwrap_or_else(|| {
+                    panic!("dot ({}, {}) labelled but not on the board", l.row, l.col)
+                });
+            // The check (not the labelling) uses the simulator's truth: a
+            // wrong label is a whole grid pitch (≥ 25 px) off.
+            let px = k.project(&(world_from_cam.inverse() * hit.point)).unwrap();
+            assert!(
+                (px - q).norm() < 3.0,
+                "dot ({}, {}) labelled at {q}, truth {px}",
+                l.row,
+                l.col
+            );
+            let b = world_from_board.inverse() * hit.point;
+            obj.push(Point3f::new(b.x as f32, b.y as f32, 0.0));
+            img.push(Point2f::new(q.x as f32, q.y as f32));
+            var.push(v);
         }
     });
     proj.set_enabled(false).unwrap();
-    (obj, img, var)
+    Some((obj, img, var))
 }
 
 #[test]
@@ -119,7 +147,9 @@ fn opencv_calibration_on_sim_images_recovers_the_configured_intrinsics() {
                     Translation3::new(0.01 * i - 0.06, 0.02 * (i * 0.7).sin(), depth),
                     UnitQuaternion::from_euler_angles(core::f64::consts::PI + ax, ay, 0.1 * i),
                 );
-                let (o, p, v) = view(&handle, &cam_from_board);
+                let Some((o, p, v)) = view(&handle, &cam_from_board) else {
+                    continue;
+                };
                 var_sum += v.iter().sum::<f64>();
                 assert!(o.len() > 100, "view {i}: {} dots", o.len());
                 n_points += o.len();
@@ -128,6 +158,12 @@ fn opencv_calibration_on_sim_images_recovers_the_configured_intrinsics() {
             }
         }
     }
+    // At most two of the twelve views lose their grid's edge.
+    assert!(
+        objects.len() >= 10,
+        "{} views with a whole grid",
+        objects.len()
+    );
     // A datasheet start: f = 1000 px, the principal point at the centre,
     // no distortion; k3 fixed at zero (a 5-parameter lens model is not
     // observable from the central field alone).

@@ -143,10 +143,25 @@ fn every_device_of_the_reference_cell_conforms() {
                 check(cobot::cylinder(&mut d, &mut h, &tol));
                 check(cobot::cylinder_reports_disconnect(&mut d, &mut h, &tol));
             }
+            DeviceClass::OperatorInput => {
+                use hotcell_hal::conformance::Harness as _;
+                use hotcell_hal::operator::OperatorInput as _;
+                let mut d = sim.operator_input(name).unwrap();
+                h.advance(CYCLE);
+                let c = d.read().unwrap().command.to_vector6();
+                assert!(c.iter().all(|x| x.is_finite() && x.abs() <= 1.0), "{c}");
+                h.disconnect();
+                h.advance(CYCLE);
+                let e = d.read().unwrap_err();
+                assert_eq!(
+                    hotcell_hal::Error::kind(&e),
+                    hotcell_hal::ErrorKind::Disconnected
+                );
+            }
             other => panic!("no conformance checks for {other}"),
         }
     }
-    assert_eq!(inv.len(), 25);
+    assert_eq!(inv.len(), 26);
 }
 
 #[test]
@@ -273,7 +288,7 @@ fn a_dual_arm_cell_builds_and_both_arms_move() {
     assert!(second.contains("arm2-j6"));
     let cfg = config::parse(&format!("{text}\n{second}\n"), "dual-arm.toml").unwrap();
     let handle = build_sim(&cfg).unwrap();
-    assert_eq!(handle.inventory().len(), 32);
+    assert_eq!(handle.inventory().len(), 33);
     let sim = handle.sim();
     for name in ["arm", "arm2"] {
         let mut arm = sim.arm(name).unwrap();

@@ -6,9 +6,12 @@
 //! emulated CiA 402 drive (`hotcell_sim::emulate::cia402`) whose motor is
 //! the simulated arm's joint.
 //!
-//! Time is lockstep: the emulated nodes answer inside the drivers' sends,
+//! Time is lockstep: the emulated nodes answer inside the network's sends,
 //! and after every control tick the first emulator steps the cell (the
-//! others refresh from the plant and send their heartbeats).
+//! others refresh from the plant and send their heartbeats), then the
+//! network runs the tick's one bus cycle (the drives' staged set-points,
+//! one SYNC, their TPDOs); the drivers' HAL calls in the tick put no SYNC
+//! on the bus.
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -24,7 +27,7 @@ use hotcell_controllers::teleauto::State;
 use hotcell_drivers::arm::ServoArm;
 use hotcell_drivers::can::{VirtualBus, VirtualBusConfig, VirtualEndpoint};
 use hotcell_drivers::canopen::network::{CanNetwork, NetworkConfig, NodePort};
-use hotcell_drivers::cia402::{Cia402Config, Cia402Servo};
+use hotcell_drivers::cia402::{Cia402Config, Cia402Servo, PositionMode, VelocityMode};
 use hotcell_drivers::scale::Scale;
 use hotcell_hal::ManualClock;
 use hotcell_hal::servo::Arm;
@@ -119,6 +122,10 @@ fn can_arm(config: &CellConfig, handle: &hotcell::cell::SimCellHandle, name: &st
                 heartbeat_timeout: HB_TIMEOUT,
                 sdo_timeout: Duration::from_millis(200),
                 pdo_timeout: Duration::from_millis(5),
+                // The controller's joint velocities go out at every SYNC.
+                position_mode: PositionMode::CyclicSync,
+                velocity_mode: VelocityMode::CyclicSync,
+                cycle: hotcell::teleauto::DT,
             };
             Cia402Servo::open_on_network(&net, cfg, sim.clock()).unwrap()
         })
@@ -156,6 +163,11 @@ fn teleautonomy_cuts_with_the_arm_behind_can_drives() {
     let mut rig = can_arm(&config, &handle, &params.arm);
     let syncs_before = rig.net.stats().syncs;
     let emus = &mut rig.emus;
+    let net = &rig.net;
+    // SYNCs on the bus during each tick (the drivers' HAL calls and the
+    // tick's network cycle).
+    let mut per_tick = Vec::new();
+    let mut last = net.stats().syncs;
     let can_run = run_cut_on(
         &config,
         &handle,
@@ -167,6 +179,12 @@ fn teleautonomy_cuts_with_the_arm_behind_can_drives() {
             for e in emus.iter_mut() {
                 e.advance(dt);
             }
+            // The tick's one bus cycle: the six drives' set-points, one
+            // SYNC, their actual values for the next tick.
+            net.cycle().unwrap();
+            let now = net.stats().syncs;
+            per_tick.push(now - last);
+            last = now;
         },
     )
     .unwrap();
@@ -217,11 +235,22 @@ fn teleautonomy_cuts_with_the_arm_behind_can_drives() {
     );
     assert_eq!((c.jams, c.recoveries), (0, 0));
     // The drives carried the motion: every tick read and commanded all six
-    // joints over the bus (one SYNC per drive cycle), nothing was lost.
+    // joints through the process image, with exactly one SYNC on the bus
+    // per tick (the first tick also carries the enabling's cycles), and
+    // nothing was lost.
+    assert!(per_tick.len() as u64 >= ticks - 1, "{}", per_tick.len());
+    let extra: Vec<(usize, u64)> = per_tick
+        .iter()
+        .copied()
+        .enumerate()
+        .skip(1)
+        .filter(|&(_, n)| n != 1)
+        .collect();
     assert!(
-        stats.syncs - syncs_before >= 2 * DOF as u64 * (ticks - 1),
-        "{stats:?}"
+        extra.is_empty(),
+        "ticks with other than one SYNC: {extra:?}"
     );
+    assert_eq!(stats.incomplete_cycles, 0);
     assert_eq!(stats.overflows, 0);
     assert!(rig.net.emergencies().is_empty());
     for (i, e) in rig.emus.iter().enumerate() {
@@ -247,6 +276,7 @@ fn a_jam_over_can_triggers_escape_and_the_cut_completes() {
     let handle = build_sim(&config).unwrap();
     let mut rig = can_arm(&config, &handle, &params.arm);
     let emus = &mut rig.emus;
+    let net = &rig.net;
     let run = run_cut_on(
         &config,
         &handle,
@@ -258,6 +288,8 @@ fn a_jam_over_can_triggers_escape_and_the_cut_completes() {
             for e in emus.iter_mut() {
                 e.advance(dt);
             }
+            // A faulted drive fails nothing: the cycle goes on.
+            net.cycle().unwrap();
         },
     )
     .unwrap();

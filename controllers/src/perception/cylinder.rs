@@ -524,33 +524,21 @@ fn lm(
     })
 }
 
-/// Fits a cylinder to `points` (camera or any frame).
-///
-/// # Errors
-/// [`PerceptionError::TooFewPoints`] below [`CylinderConfig::min_points`]
-/// (also after outlier rejection), [`PerceptionError::Collinear`] for
-/// points on a line, [`PerceptionError::RadiusUnobservable`] for a plane or
-/// a patch too flat for its noise (radius above
-/// [`CylinderConfig::max_radius`] or `r/σ_r` below
-/// [`CylinderConfig::min_radius_snr`]), [`PerceptionError::NonFinite`] for
-/// NaN input, [`PerceptionError::NotConverged`].
-pub fn fit_cylinder(
+/// A refined fit: the cylinder, its inliers, the last pass's LM
+/// iterations, its cost per inlier.
+type Refined = (Cylinder, Vec<usize>, usize, f64);
+
+/// LM from `c` over `idx`, then reject–refit with the χ² gate over all
+/// the points until the inliers are stable (at most four passes): the
+/// cylinder, its inliers, the last pass's iterations and its cost per
+/// inlier.
+fn refine(
+    mut c: Cylinder,
+    mut idx: Vec<usize>,
     points: &[WeightedPoint],
     config: &CylinderConfig,
-) -> Result<CylinderFit, PerceptionError> {
-    let (centroid, _) = check_points(points, config.min_points.max(6), "cylinder fit")?;
-    let mut c = initial(points, &centroid, config)?;
+) -> Result<Refined, PerceptionError> {
     let floor = config.min_normal_variance;
-    // Start from the robust stage's inliers (gate on the absolute
-    // tolerance too: the start is approximate).
-    let mut idx: Vec<usize> = (0..points.len())
-        .filter(|&i| {
-            let p = &points[i];
-            c.residual(&p.point).abs()
-                < config.ransac_tolerance
-                    + config.gate_sigmas * normal_variance(&c, p, floor).sqrt()
-        })
-        .collect();
     let mut iterations = 0;
     for _ in 0..4 {
         if idx.len() < config.min_points.max(6) {
@@ -575,6 +563,90 @@ pub fn fit_cylinder(
         }
         idx = next;
     }
+    let (_, _, cost) = normal_equations(&c, points, &idx, floor);
+    let per_point = cost / idx.len().max(1) as f64;
+    Ok((c, idx, iterations, per_point))
+}
+
+/// Fits a cylinder to `points` (camera or any frame).
+///
+/// # Errors
+/// [`PerceptionError::TooFewPoints`] below [`CylinderConfig::min_points`]
+/// (also after outlier rejection), [`PerceptionError::Collinear`] for
+/// points on a line, [`PerceptionError::RadiusUnobservable`] for a plane or
+/// a patch too flat for its noise (radius above
+/// [`CylinderConfig::max_radius`] or `r/σ_r` below
+/// [`CylinderConfig::min_radius_snr`]), [`PerceptionError::NonFinite`] for
+/// NaN input, [`PerceptionError::NotConverged`].
+pub fn fit_cylinder(
+    points: &[WeightedPoint],
+    config: &CylinderConfig,
+) -> Result<CylinderFit, PerceptionError> {
+    let (centroid, _) = check_points(points, config.min_points.max(6), "cylinder fit")?;
+    let c = initial(points, &centroid, config)?;
+    let floor = config.min_normal_variance;
+    // Start from the robust stage's inliers (gate on the absolute
+    // tolerance too: the start is approximate).
+    let idx: Vec<usize> = (0..points.len())
+        .filter(|&i| {
+            let p = &points[i];
+            c.residual(&p.point).abs()
+                < config.ransac_tolerance
+                    + config.gate_sigmas * normal_variance(&c, p, floor).sqrt()
+        })
+        .collect();
+    // A second start from the better half of the robust start's points
+    // (in their σ): a few biased points (spots clipped at a silhouette)
+    // can pull the first pass into a wrong optimum whose gate then drops
+    // good points; the trimmed start does not see them. The pass keeping
+    // more points (then the lower cost) wins.
+    let mut ranked: Vec<(f64, usize)> = idx
+        .iter()
+        .map(|&i| {
+            let p = &points[i];
+            (
+                c.residual(&p.point).abs() / normal_variance(&c, p, floor).sqrt(),
+                i,
+            )
+        })
+        .collect();
+    ranked.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut trimmed: Vec<usize> = ranked[..ranked.len().div_ceil(2)]
+        .iter()
+        .map(|&(_, i)| i)
+        .collect();
+    trimmed.sort_unstable();
+    let first = refine(c, idx, points, config);
+    let second = refine(c, trimmed, points, config);
+    let pick =
+        |f: Result<Refined, PerceptionError>, s: Result<Refined, PerceptionError>| match (f, s) {
+            (Ok(f), Ok(s)) => Ok(if (s.1.len(), -s.3) > (f.1.len(), -f.3) {
+                s
+            } else {
+                f
+            }),
+            (Ok(r), Err(_)) | (Err(_), Ok(r)) => Ok(r),
+            (Err(e), Err(_)) => Err(e),
+        };
+    let best = pick(first, second)?;
+    // A third start: the better half of all the points at that result.
+    let mut ranked: Vec<(f64, usize)> = (0..points.len())
+        .map(|i| {
+            let p = &points[i];
+            (
+                best.0.residual(&p.point).abs() / normal_variance(&best.0, p, floor).sqrt(),
+                i,
+            )
+        })
+        .collect();
+    ranked.sort_by(|x, y| x.0.total_cmp(&y.0));
+    let mut trimmed: Vec<usize> = ranked[..best.1.len().div_ceil(2)]
+        .iter()
+        .map(|&(_, i)| i)
+        .collect();
+    trimmed.sort_unstable();
+    let third = refine(best.0, trimmed, points, config);
+    let (c, idx, iterations, _) = pick(Ok(best), third)?;
     if idx.len() < config.min_points.max(6) {
         return Err(PerceptionError::TooFewPoints {
             stage: "cylinder fit (inliers)",
@@ -582,7 +654,7 @@ pub fn fit_cylinder(
             needed: config.min_points.max(6),
         });
     }
-    c = recentre(&c, points, &idx);
+    let c = recentre(&c, points, &idx);
     let (h, _, cost) = normal_equations(&c, points, &idx, floor);
     let covariance = h.try_inverse().ok_or(PerceptionError::RadiusUnobservable {
         radius: c.radius,

@@ -230,48 +230,29 @@ pub fn estimate_hc_from_sl(
             m_covariance: obs.covariance,
         });
     }
-    let mut pose = *initial;
-    let (mut cost, mut h, mut g) =
-        normal_equations(&prepared, &pose).ok_or(PerceptionError::InvalidParameter {
-            what: "initial hc_from_sl",
-            reason: "a point lies behind the hand camera",
-        })?;
-    let mut lambda = 1e-4;
-    let mut iterations = 0;
-    let mut converged = false;
-    while iterations < config.max_iterations {
-        iterations += 1;
-        let mut damped = h;
-        for i in 0..6 {
-            damped[(i, i)] += lambda * h[(i, i)].max(1e-12);
-        }
-        let Some(step) = damped.cholesky().map(|c| c.solve(&g)) else {
-            lambda *= 10.0;
-            continue;
-        };
-        let candidate = retract(&pose, &step);
-        match normal_equations(&prepared, &candidate) {
-            Some((c, hn, gn)) if c <= cost => {
-                pose = candidate;
-                (cost, h, g) = (c, hn, gn);
-                lambda = (lambda * 0.1).max(1e-12);
-                let size = step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm();
-                if size < config.step_tolerance * (1.0 + pose.translation.vector.norm()) {
-                    converged = true;
-                    break;
-                }
-            }
-            _ => {
-                lambda *= 10.0;
-                if lambda > 1e12 {
-                    // No descent left: at a minimum to numerical precision.
-                    converged = true;
-                    break;
-                }
-            }
-        }
-    }
-    if !converged && g.norm() > 1e-6 * (1.0 + cost) {
+    let solution = super::lm::minimise(
+        *initial,
+        |pose| {
+            normal_equations(&prepared, pose).map(|(cost, h, g)| super::lm::Normal { cost, h, g })
+        },
+        retract,
+        |pose, step| {
+            let size = step.fixed_rows::<3>(0).norm() + step.fixed_rows::<3>(3).norm();
+            size < config.step_tolerance * (1.0 + pose.translation.vector.norm())
+        },
+        &super::lm::Settings {
+            max_iterations: config.max_iterations,
+            lambda: 1e-4,
+            max_lambda: 1e12,
+        },
+    )
+    .ok_or(PerceptionError::InvalidParameter {
+        what: "initial hc_from_sl",
+        reason: "a point lies behind the hand camera",
+    })?;
+    let (pose, iterations) = (solution.x, solution.iterations);
+    let super::lm::Normal { cost, h, g } = solution.normal;
+    if !solution.converged && g.norm() > 1e-6 * (1.0 + cost) {
         return Err(PerceptionError::NotConverged { stage: STAGE });
     }
     // Observability: the information matrix must be well conditioned

@@ -19,7 +19,11 @@
 //! estimate of the hand camera relative to the sensor (HC1toC1) from the
 //! range points seen in the hand camera, with covariance; and
 //! [`handeye::calibrate_hand_eye`], AX = XB for H1toHC1 (Park–Martin, then
-//! Levenberg–Marquardt; compared with OpenCV in `tests/`).
+//! Levenberg–Marquardt; compared with OpenCV in `tests/`);
+//! [`calibrate::calibrate_projector`], the projector's intrinsics (as an
+//! inverse camera) and the baseline from its dots on a flat board; and
+//! [`grid::label_grid`], the dots' grid positions from the image layout
+//! alone, for the calibrations.
 //!
 //! [`Perception::measure`] chains them into a [`CylinderMeasurement`] in the
 //! robot base frame (`base_from_cam` is the paper's B1toC1 chain, composed
@@ -36,12 +40,16 @@
 //! (a later step of the issue).
 
 pub mod agents;
+pub mod calibrate;
 pub mod correspond;
 pub mod cylinder;
 pub mod detect;
 pub mod extrinsic;
+pub mod grid;
 pub mod handeye;
+mod lm;
 pub mod plane;
+pub mod scan;
 pub mod triangulate;
 
 use hotcell_hal::camera::{CameraIntrinsics, Frame};
@@ -110,6 +118,32 @@ pub enum PerceptionError {
         /// Its standard deviation.
         sigma: f64,
     },
+    /// A calibration had fewer views (board poses) than it needs.
+    #[error("{stage}: too few views ({got}, need at least {needed})")]
+    TooFewViews {
+        /// The stage that refused.
+        stage: &'static str,
+        /// Views it had.
+        got: usize,
+        /// Views it needs.
+        needed: usize,
+    },
+    /// The parameters are not determined by the data (a direction of the
+    /// information matrix carries no information, e.g. every point on one
+    /// plane when the principal point is free).
+    #[error("{stage}: parameters unobservable (information condition {ratio:.2e})")]
+    Unobservable {
+        /// The stage that refused.
+        stage: &'static str,
+        /// Smallest over largest eigenvalue of the scaled information.
+        ratio: f64,
+    },
+    /// The dot grid's layout could not be labelled unambiguously.
+    #[error("grid labelling: {reason}")]
+    GridNotFound {
+        /// Why.
+        reason: String,
+    },
     /// An iterative fit did not converge.
     #[error("{stage} did not converge")]
     NotConverged {
@@ -130,7 +164,10 @@ impl PerceptionError {
             | Self::NonFinite { .. }
             | Self::TooFewPoints { .. }
             | Self::Collinear { .. }
-            | Self::RadiusUnobservable { .. } => ErrorKind::InvalidData,
+            | Self::RadiusUnobservable { .. }
+            | Self::TooFewViews { .. }
+            | Self::Unobservable { .. }
+            | Self::GridNotFound { .. } => ErrorKind::InvalidData,
             Self::InvalidParameter { .. } => ErrorKind::InvalidCommand,
             Self::NotConverged { .. } => ErrorKind::Other,
         }

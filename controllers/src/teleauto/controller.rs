@@ -10,6 +10,13 @@
 //!     └──────────────────────────┴────────────── jam ──▶ Escape ──▶ ApplyTool[plunge]
 //! ```
 //!
+//! move_to_goal's free-space stages (gross_move_forward, mid_range_tracking)
+//! sum avoid_obstacle over perception's obstacle points
+//! ([`TeleautoController::set_obstacles`]) with their goal-directed
+//! schemas, bending the trajectory around obstacles (the paper's
+//! mid_range_tracking); with no obstacle point within its sphere of
+//! influence it contributes nothing.
+//!
 //! Any state: `pause`/`resume`/`abort` from the operator, whose master
 //! command biases the motion through the teleoperation schema at all times.
 //! A stale, missing or non-finite joint or force reading holds the arm
@@ -19,7 +26,7 @@
 use hotcell_hal::force::ForceSensor;
 use hotcell_hal::servo::{ArmVelocity, JointState};
 use hotcell_hal::{Error as _, ErrorKind, Timestamp};
-use nalgebra::{Isometry3, Rotation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Point3, Rotation3, UnitQuaternion, Vector3, Vector6};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -27,8 +34,8 @@ use super::TeleautoError;
 use super::path::{ArcPath, CutSpec, PipeModel, generate_tool_path};
 use super::rate::{RateConfig, ResolvedRate};
 use super::schemas::{
-    AlignTool, Escape, MoveForward, StayOnPath, Teleoperation, ToolOffset, align_tool, escape,
-    move_forward, stay_on_path, teleoperation, tool_offset,
+    AlignTool, AvoidObstacle, Escape, MoveForward, StayOnPath, Teleoperation, ToolOffset,
+    align_tool, avoid_obstacle, escape, move_forward, stay_on_path, teleoperation, tool_offset,
 };
 
 /// Who drives.
@@ -111,6 +118,8 @@ pub struct Active {
     pub tool_offset: bool,
     /// Escape.
     pub escape: bool,
+    /// Avoid_obstacle (an obstacle point within its sphere of influence).
+    pub avoid_obstacle: bool,
 }
 
 /// The controller's parameters (SI units).
@@ -179,6 +188,17 @@ pub struct TeleautoConfig {
     pub contact_lost_time: f64,
     /// Good readings needed after a dropout before moving again.
     pub resume_ticks: u32,
+    /// Avoid_obstacle gain `G` at the safety radius, m/s (0: off).
+    pub avoid_gain: f64,
+    /// Avoid_obstacle sphere of influence `S` on the tool's clearance, m.
+    pub avoid_s: f64,
+    /// Avoid_obstacle safety radius `R` on the tool's clearance, m.
+    pub avoid_r: f64,
+    /// Avoid_obstacle saturation inside `R` (and cap of the sum), m/s.
+    pub avoid_max: f64,
+    /// How many of the nearest obstacle points avoid_obstacle sums (0:
+    /// all).
+    pub avoid_nearest: usize,
     /// The escape's random seed.
     pub seed: u64,
     /// Resolved-rate tuning.
@@ -225,6 +245,11 @@ impl Default for TeleautoConfig {
             align_tolerance: 0.01,
             contact_lost_time: 0.5,
             resume_ticks: 10,
+            avoid_gain: 0.1,
+            avoid_s: 0.06,
+            avoid_r: 0.015,
+            avoid_max: 0.3,
+            avoid_nearest: 4,
             seed: 1,
             rate: RateConfig::default(),
         }
@@ -260,6 +285,7 @@ pub struct TeleautoController<const N: usize> {
     state: State,
     paused: bool,
     path: Option<ArcPath>,
+    obstacles: Vec<Point3<f64>>,
     rng: ChaCha8Rng,
     e_random: Vector3<f64>,
     escape_left: f64,
@@ -333,6 +359,18 @@ impl<const N: usize> TeleautoController<N> {
                 "dt, speeds, blade radius, escape time, forces must be finite and > 0 (jam > contact)",
             ));
         }
+        let nonneg = |x: f64| x.is_finite() && x >= 0.0;
+        if !(nonneg(config.avoid_gain)
+            && nonneg(config.avoid_r)
+            && nonneg(config.avoid_max)
+            && config.avoid_s.is_finite()
+            && config.avoid_s > config.avoid_r)
+        {
+            return Err(TeleautoError::invalid(
+                "teleautonomy config",
+                "avoid_obstacle: G, R and the saturation must be finite and >= 0, S finite and > R",
+            ));
+        }
         let rate = ResolvedRate::try_new(chain, limits, config.rate)?;
         Ok(Self {
             config,
@@ -343,6 +381,7 @@ impl<const N: usize> TeleautoController<N> {
             },
             paused: false,
             path: None,
+            obstacles: Vec::new(),
             rng: ChaCha8Rng::seed_from_u64(config.seed),
             e_random: Vector3::x(),
             escape_left: 0.0,
@@ -412,6 +451,29 @@ impl<const N: usize> TeleautoController<N> {
             self.state = State::MoveToGoal(MoveStage::GrossMoveForward);
         }
         Ok(())
+    }
+
+    /// Perception's obstacle points (the obstacle agent's output: range
+    /// points the work piece's model does not explain), base frame. They
+    /// replace the previous set; non-finite points are dropped. During
+    /// move_to_goal's free-space stages (gross_move_forward,
+    /// mid_range_tracking) avoid_obstacle bends the tool's trajectory
+    /// around them; the tool is taken as the sphere of the blade's radius
+    /// about the blade's centre (the tool frame's origin), which encloses
+    /// the blade disc.
+    pub fn set_obstacles(&mut self, points: &[Point3<f64>]) {
+        self.obstacles.clear();
+        self.obstacles.extend(
+            points
+                .iter()
+                .filter(|p| p.coords.iter().all(|c| c.is_finite())),
+        );
+    }
+
+    /// The obstacle points in use, base frame.
+    #[must_use]
+    pub fn obstacles(&self) -> &[Point3<f64>] {
+        &self.obstacles
     }
 
     /// Operator: hold still (the state is kept).
@@ -673,6 +735,18 @@ impl<const N: usize> TeleautoController<N> {
                 s,
             })
         };
+        let avoid = || {
+            avoid_obstacle(&AvoidObstacle {
+                p,
+                tool_radius: c.blade_radius,
+                obstacles: &self.obstacles,
+                gain: c.avoid_gain,
+                s: c.avoid_s,
+                r: c.avoid_r,
+                saturation: c.avoid_max,
+                nearest: c.avoid_nearest,
+            })
+        };
         let on_path = |target: &Vector3<f64>| {
             stay_on_path(&StayOnPath {
                 p,
@@ -702,6 +776,11 @@ impl<const N: usize> TeleautoController<N> {
                         active.move_forward = true;
                         sum += align(&goal_rot, c.align_s_far);
                         active.align_tool = true;
+                        let v = avoid();
+                        if v != Vector6::zeros() {
+                            sum += v;
+                            active.avoid_obstacle = true;
+                        }
                     }
                     MoveStage::MidRangeTracking => {
                         sum += stay_on_path(&StayOnPath {
@@ -713,6 +792,11 @@ impl<const N: usize> TeleautoController<N> {
                         active.stay_on_path = true;
                         sum += align(&goal_rot, c.align_s_far);
                         active.align_tool = true;
+                        let v = avoid();
+                        if v != Vector6::zeros() {
+                            sum += v;
+                            active.avoid_obstacle = true;
+                        }
                         if dist < c.on_path_tolerance * 5.0
                             && rot_err(&rot, &goal_rot) < c.align_tolerance
                         {

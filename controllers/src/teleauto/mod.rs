@@ -4,8 +4,9 @@
 //! edges and the jam → escape → resume loop) under the operator's
 //! supervision, and the arm's resolved-rate Cartesian control.
 //!
-//! - [`schemas`]: the six motor schemas, each a pure function of a typed
-//!   input returning a twist `[v; Ω]` (base frame, linear first).
+//! - [`schemas`]: the six motor schemas of apply_tool and move_to_goal's
+//!   avoid_obstacle, each a pure function of a typed input returning a
+//!   twist `[v; Ω]` (base frame, linear first).
 //! - [`path`]: the work-piece model ([`path::PipeModel`], from perception)
 //!   and `generate_tool_path` (the circumferential cut as an arc, a
 //!   function of the path parameter).

@@ -7,7 +7,7 @@
 //! documented per schema). Outputs are finite for finite inputs; non-finite
 //! inputs give a zero twist (a schema never produces a NaN command).
 
-use nalgebra::{Rotation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Point3, Rotation3, UnitQuaternion, Vector3, Vector6};
 
 /// A twist from its linear and angular parts.
 #[must_use]
@@ -212,6 +212,129 @@ pub fn escape(i: &Escape) -> Vector6<f64> {
     finite_or_zero(twist(&v, &(i.e_random * i.w)))
 }
 
+/// Avoid_obstacle (Arkin's classic repulsive field, in the paper's
+/// magnitude-and-direction form): for each obstacle point within the
+/// sphere of influence, `v = V_obst · (p − o)/|p − o|` with
+///
+/// ```text
+/// V_obst = 0                       for d > S
+///          G · (S − d)/(S − R)     for R < d ≤ S
+///          V_sat                   for d ≤ R
+/// ```
+///
+/// `d` the point's clearance from the tool (`|p − o| − r_tool`: the tool
+/// is a sphere of radius `r_tool` about `p`), `S` the sphere of influence,
+/// `R` the safety radius and `V_sat` the saturation that stands in for
+/// Arkin's infinite magnitude inside `R` (commands stay finite). The
+/// vectors of the `nearest` closest points in `S` are summed (all of them
+/// for `nearest = 0`) and the sum's magnitude is capped at `V_sat`.
+///
+/// Non-finite points, points at the tool centre (no direction) and a
+/// non-finite tool position are ignored; unusable parameters (non-finite,
+/// `G < 0`, `R < 0`, `S ≤ R`, `V_sat < 0`) give a zero twist.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AvoidObstacle<'a> {
+    /// The tool's centre `p`, m.
+    pub p: Vector3<f64>,
+    /// The tool's radius `r_tool` (its clearance is measured from this
+    /// sphere), m.
+    pub tool_radius: f64,
+    /// The obstacle points `o`, same frame as `p`, m.
+    pub obstacles: &'a [Point3<f64>],
+    /// Gain `G` at the safety radius, m/s.
+    pub gain: f64,
+    /// Sphere of influence `S` (clearance), m.
+    pub s: f64,
+    /// Safety radius `R` (clearance), m.
+    pub r: f64,
+    /// Saturation `V_sat` inside `R` and cap of the sum, m/s.
+    pub saturation: f64,
+    /// How many of the nearest points in `S` are summed (0: all;
+    /// at most [`AVOID_MAX_NEAREST`] otherwise).
+    pub nearest: usize,
+}
+
+/// The largest `nearest` [`AvoidObstacle`] keeps (larger values sum this
+/// many).
+pub const AVOID_MAX_NEAREST: usize = 32;
+
+/// [`AvoidObstacle`]'s repulsion magnitude at clearance `d` (the piecewise
+/// `V_obst`, never above `V_sat`); 0 for unusable parameters or a NaN
+/// `d`.
+#[must_use]
+pub fn avoid_magnitude(d: f64, gain: f64, s: f64, r: f64, saturation: f64) -> f64 {
+    if !avoid_usable(gain, s, r, saturation) || d.is_nan() || d > s {
+        0.0
+    } else if d > r {
+        (gain * (s - d) / (s - r)).min(saturation)
+    } else {
+        saturation
+    }
+}
+
+fn avoid_usable(gain: f64, s: f64, r: f64, saturation: f64) -> bool {
+    [gain, s, r, saturation].iter().all(|x| x.is_finite())
+        && gain >= 0.0
+        && r >= 0.0
+        && s > r
+        && saturation >= 0.0
+}
+
+/// [`AvoidObstacle`]'s output (linear only).
+#[must_use]
+pub fn avoid_obstacle(i: &AvoidObstacle<'_>) -> Vector6<f64> {
+    if !(i.p.iter().all(|c| c.is_finite())
+        && i.tool_radius.is_finite()
+        && avoid_usable(i.gain, i.s, i.r, i.saturation))
+    {
+        return Vector6::zeros();
+    }
+    let n = if i.nearest == 0 {
+        usize::MAX
+    } else {
+        i.nearest.min(AVOID_MAX_NEAREST)
+    };
+    // The nearest `n` points in S: (clearance, unit direction away).
+    let mut best = [(f64::INFINITY, Vector3::zeros()); AVOID_MAX_NEAREST];
+    let mut kept = 0usize;
+    let mut sum = Vector3::zeros();
+    for o in i.obstacles {
+        let e = i.p - o.coords;
+        let dist = e.norm();
+        let d = dist - i.tool_radius;
+        if !d.is_finite() || d > i.s || dist < 1e-12 {
+            continue;
+        }
+        let u = e / dist;
+        if n == usize::MAX {
+            sum += u * avoid_magnitude(d, i.gain, i.s, i.r, i.saturation);
+        } else if kept < n {
+            best[kept] = (d, u);
+            kept += 1;
+        } else {
+            // Replace the farthest kept point if this one is nearer.
+            let (far, _) =
+                best[..n]
+                    .iter()
+                    .enumerate()
+                    .fold((0, f64::NEG_INFINITY), |(k, m), (j, b)| {
+                        if b.0 > m { (j, b.0) } else { (k, m) }
+                    });
+            if d < best[far].0 {
+                best[far] = (d, u);
+            }
+        }
+    }
+    for (d, u) in &best[..kept] {
+        sum += u * avoid_magnitude(*d, i.gain, i.s, i.r, i.saturation);
+    }
+    let mag = sum.norm();
+    if mag > i.saturation {
+        sum *= i.saturation / mag;
+    }
+    finite_or_zero(twist(&sum, &Vector3::zeros()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -360,7 +483,137 @@ mod tests {
         assert_relative_eq!(ang(&t), Vector3::new(0.0, 0.1, 0.0), epsilon = 1e-15);
     }
 
+    #[test]
+    fn avoid_obstacle_is_arkins_piecewise_repulsion() {
+        let (g, s, r, sat) = (0.1, 0.08, 0.02, 0.5);
+        let tool_r = 0.1;
+        let one = |d: f64| {
+            // A point along -x at clearance d from the tool sphere.
+            let o = [Point3::new(-(tool_r + d), 0.0, 0.0)];
+            lin(&avoid_obstacle(&AvoidObstacle {
+                p: Vector3::zeros(),
+                tool_radius: tool_r,
+                obstacles: &o,
+                gain: g,
+                s,
+                r,
+                saturation: sat,
+                nearest: 0,
+            }))
+        };
+        // Beyond S: nothing.
+        assert_eq!(one(0.081), Vector3::zeros());
+        // Between R and S: G (S − d)/(S − R), away from the point (+x).
+        for d in [0.021, 0.05, 0.079] {
+            let v = one(d);
+            assert_relative_eq!(v, Vector3::x() * (g * (s - d) / (s - r)), epsilon = 1e-12);
+        }
+        // At S it is 0, at R it is G: continuous ramp.
+        assert_relative_eq!(one(s).norm(), 0.0, epsilon = 1e-12);
+        assert_relative_eq!(avoid_magnitude(r + 1e-12, g, s, r, sat), g, epsilon = 1e-9);
+        // Inside R (and inside the tool): saturated, never infinite.
+        assert_relative_eq!(one(0.01), Vector3::x() * sat, epsilon = 1e-12);
+        assert_relative_eq!(one(-0.05), Vector3::x() * sat, epsilon = 1e-12);
+        // The ramp never exceeds the saturation.
+        assert_relative_eq!(avoid_magnitude(0.021, 10.0, s, r, sat), sat);
+    }
+
+    #[test]
+    fn avoid_obstacle_sums_the_nearest_points_and_caps_the_sum() {
+        let (g, s, r, sat) = (0.1, 0.1, 0.0, 1.0);
+        let mag = |d: f64| g * (s - d) / (s - r);
+        let pts = [
+            Point3::new(0.03, 0.0, 0.0),          // d = 0.03, pushes −x
+            Point3::new(0.0, 0.05, 0.0),          // d = 0.05, pushes −y
+            Point3::new(0.0, 0.0, -0.09),         // d = 0.09, pushes +z
+            Point3::new(0.5, 0.0, 0.0),           // outside S
+            Point3::new(f64::NAN, 0.0, 0.0),      // ignored
+            Point3::new(f64::INFINITY, 0.0, 0.0), // ignored
+            Point3::origin(),                     // at the centre: ignored
+        ];
+        let run = |nearest: usize, saturation: f64| {
+            lin(&avoid_obstacle(&AvoidObstacle {
+                p: Vector3::zeros(),
+                tool_radius: 0.0,
+                obstacles: &pts,
+                gain: g,
+                s,
+                r,
+                saturation,
+                nearest,
+            }))
+        };
+        let all = Vector3::new(-mag(0.03), -mag(0.05), mag(0.09));
+        assert_relative_eq!(run(0, sat), all, epsilon = 1e-12);
+        assert_relative_eq!(run(3, sat), all, epsilon = 1e-12);
+        assert_relative_eq!(run(100, sat), all, epsilon = 1e-12);
+        // The two nearest only.
+        assert_relative_eq!(
+            run(2, sat),
+            Vector3::new(-mag(0.03), -mag(0.05), 0.0),
+            epsilon = 1e-12
+        );
+        assert_relative_eq!(
+            run(1, sat),
+            Vector3::new(-mag(0.03), 0.0, 0.0),
+            epsilon = 1e-12
+        );
+        // The sum's magnitude (0.087) is capped at the saturation, direction
+        // kept (0.08 is above every single point's magnitude, 0.07 at most).
+        let capped = run(0, 0.08);
+        assert_relative_eq!(capped.norm(), 0.08, epsilon = 1e-12);
+        assert_relative_eq!(capped.normalize(), all.normalize(), epsilon = 1e-12);
+        // No points, a NaN tool or unusable parameters: nothing.
+        let none = |p: Vector3<f64>, s: f64, r: f64| {
+            avoid_obstacle(&AvoidObstacle {
+                p,
+                tool_radius: 0.0,
+                obstacles: &pts,
+                gain: g,
+                s,
+                r,
+                saturation: sat,
+                nearest: 0,
+            })
+        };
+        assert_eq!(
+            none(Vector3::new(f64::NAN, 0.0, 0.0), s, r),
+            Vector6::zeros()
+        );
+        assert_eq!(none(Vector3::zeros(), 0.01, 0.02), Vector6::zeros());
+        assert_eq!(none(Vector3::zeros(), f64::INFINITY, 0.0), Vector6::zeros());
+    }
+
     proptest! {
+        #[test]
+        fn avoid_obstacle_is_finite_and_bounded(
+            p in prop::array::uniform3(prop_oneof![
+                Just(f64::NAN), Just(f64::INFINITY), -1e9..1e9f64, -1.0..1.0f64]),
+            pts in prop::collection::vec(prop::array::uniform3(prop_oneof![
+                Just(f64::NAN), Just(f64::NEG_INFINITY), -1e9..1e9f64, -1.0..1.0f64]), 0..40),
+            k in prop::array::uniform6(prop_oneof![
+                Just(f64::NAN), Just(f64::INFINITY), -1e9..1e9f64, 0.0..1.0f64]),
+            nearest in 0usize..50,
+        ) {
+            let obstacles: Vec<Point3<f64>> =
+                pts.iter().map(|q| Point3::new(q[0], q[1], q[2])).collect();
+            let t = avoid_obstacle(&AvoidObstacle {
+                p: Vector3::new(p[0], p[1], p[2]),
+                tool_radius: k[0],
+                obstacles: &obstacles,
+                gain: k[1],
+                s: k[2],
+                r: k[3],
+                saturation: k[4],
+                nearest,
+            });
+            prop_assert!(t.iter().all(|c| c.is_finite()));
+            prop_assert!(ang(&t) == Vector3::zeros());
+            if avoid_usable(k[1], k[2], k[3], k[4]) {
+                prop_assert!(lin(&t).norm() <= k[4] * (1.0 + 1e-12));
+            }
+        }
+
         #[test]
         fn schemas_never_emit_nan(x in prop::array::uniform6(prop_oneof![
             Just(f64::NAN), Just(f64::INFINITY), Just(f64::NEG_INFINITY), -1e9..1e9f64])) {

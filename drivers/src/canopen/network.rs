@@ -18,10 +18,25 @@
 //! not on the transport. A fixed-rate loop cycling one drive therefore
 //! never waits for another node's SDO transfer to finish.
 //!
-//! # One SYNC producer
+//! # One SYNC producer, one SYNC per cycle
 //! The network is the bus's only SYNC producer: a SYNC a driver sends
 //! through its port is produced by the network (counted in
 //! [`NetworkStats::syncs`]); drivers never put their own SYNC on the wire.
+//!
+//! The network keeps the bus's **process image**: each node's synchronous
+//! RPDOs (staged by its driver through [`ProcessImage::stage`]) and the
+//! TPDOs it expects after each SYNC ([`ProcessImage::expect`]).
+//! [`CanNetwork::cycle`] is the bus cycle of a CANopen master: it sends
+//! every node's staged RPDOs, then **one** SYNC, then waits (up to the
+//! longest of the nodes' PDO timeouts) until every expected TPDO has
+//! arrived and files them in the ports' queues. The drives take the
+//! set-points received before the SYNC at the SYNC and answer with their
+//! actual values sampled at it. A fixed-rate loop (or, in lockstep tests,
+//! whoever steps the cell) calls [`CanNetwork::cycle`] once per tick; the
+//! drivers' HAL calls in between only stage set-points and read the last
+//! TPDOs. A node whose TPDOs were missing in a cycle is not waited for in
+//! the next one (a lost node costs the loop one timeout, not one per
+//! cycle) until it answers again.
 //!
 //! # Emergencies
 //! The network watches every node: an EMCY with a non-zero error code, a
@@ -152,6 +167,10 @@ pub struct NetworkStats {
     pub unclaimed: u64,
     /// Frames dropped from full port queues.
     pub overflows: u64,
+    /// Bus cycles run ([`CanNetwork::cycle`]).
+    pub cycles: u64,
+    /// Cycles after which some node's expected TPDOs were missing.
+    pub incomplete_cycles: u64,
 }
 
 /// An error of a [`NodePort`].
@@ -194,6 +213,16 @@ struct Slot {
     options: NodeOptions,
     last_heartbeat: Option<Timestamp>,
     lost: bool,
+    /// The node's synchronous RPDOs, sent at every cycle.
+    rpdos: Vec<CanFrame>,
+    /// The TPDO COB-IDs the node sends after each SYNC.
+    expect: Vec<u16>,
+    /// How long a cycle waits for them.
+    pdo_timeout: Duration,
+    /// Those of the current cycle not seen yet.
+    waiting: Vec<u16>,
+    /// Whether the current cycle waits for them.
+    waited: bool,
 }
 
 #[derive(Default)]
@@ -201,6 +230,38 @@ struct Routes {
     slots: BTreeMap<u8, Slot>,
     emergencies: Vec<NetworkEmergency>,
     stats: NetworkStats,
+    /// When the last cycle's SYNC went out.
+    cycle_stamp: Timestamp,
+    /// Why the last cycle failed, if it did.
+    cycle_error: Option<CycleError>,
+}
+
+/// Why a [`CanNetwork::cycle`] failed, as the nodes' drivers learn it
+/// ([`ProcessImage::cycle_error`]): the transport error's kind and text.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("CAN network cycle failed: {detail}")]
+pub struct CycleError {
+    /// The transport error's kind.
+    pub kind: ErrorKind,
+    /// The transport error, as text (with its sources).
+    pub detail: String,
+}
+
+impl Error for CycleError {
+    fn kind(&self) -> ErrorKind {
+        self.kind
+    }
+}
+
+fn error_chain(e: &dyn core::error::Error) -> String {
+    let mut s = e.to_string();
+    let mut src = e.source();
+    while let Some(c) = src {
+        s.push_str(": ");
+        s.push_str(&c.to_string());
+        src = c.source();
+    }
+    s
 }
 
 struct Hub {
@@ -276,6 +337,10 @@ impl Hub {
                             register: e.register,
                         });
                     }
+                }
+                FunctionCode::Tpdo(_) => {
+                    let cob = id.as_raw() as u16;
+                    slot.waiting.retain(|c| *c != cob);
                 }
                 FunctionCode::Heartbeat => match NmtState::decode(rf.frame.data()) {
                     Ok(NmtState::BootUp) => {
@@ -394,12 +459,23 @@ impl<B: CanBus> CanNetwork<B> {
         })
     }
 
-    /// Produces one SYNC.
+    /// Produces one SYNC (nothing else: see [`CanNetwork::cycle`] for the
+    /// bus cycle).
     ///
     /// # Errors
     /// The transport's error.
     pub fn sync(&self) -> Result<(), BusIoError> {
         produce_sync(&self.shared)
+    }
+
+    /// One bus cycle: every node's staged RPDOs, one SYNC, then the
+    /// expected TPDOs (waited for up to the longest of the waited-for
+    /// nodes' PDO timeouts, wall time) filed in the ports' queues.
+    ///
+    /// # Errors
+    /// The transport's error (the cycle stops at the first).
+    pub fn cycle(&self) -> Result<(), BusIoError> {
+        run_cycle(&self.shared)
     }
 
     /// Every emergency raised so far, oldest first.
@@ -425,6 +501,81 @@ impl<B: CanBus> CanNetwork<B> {
         let mut bus = lock(&self.shared.bus);
         pump(&self.shared.hub, &mut *bus, Duration::ZERO)
     }
+}
+
+fn run_cycle<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
+    let result = cycle_once(shared);
+    lock(&shared.hub.routes).cycle_error = result.as_ref().err().map(|e| CycleError {
+        kind: e.kind(),
+        detail: error_chain(e),
+    });
+    result
+}
+
+fn cycle_once<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
+    let hub = &shared.hub;
+    let mut bus = lock(&shared.bus);
+    // What arrived since the last cycle (late TPDOs of nodes not waited
+    // for, heartbeats) first.
+    pump(hub, &mut *bus, Duration::ZERO)?;
+    let (frames, wait) = {
+        let mut r = lock(&hub.routes);
+        let mut frames = Vec::new();
+        let mut wait = Duration::ZERO;
+        for slot in r.slots.values_mut() {
+            frames.extend(slot.rpdos.iter().copied());
+            slot.waited = slot.waiting.is_empty() && !slot.expect.is_empty();
+            if slot.waited {
+                wait = wait.max(slot.pdo_timeout);
+            }
+            slot.waiting.clone_from(&slot.expect);
+        }
+        r.stats.cycles += 1;
+        (frames, wait)
+    };
+    let mut sent = 0;
+    let result = (|| {
+        for f in frames.iter().chain(core::iter::once(&super::sync_frame())) {
+            bus.send(f).map_err(BusIoError::new)?;
+            sent += 1;
+        }
+        Ok(())
+    })();
+    {
+        let mut r = lock(&hub.routes);
+        r.stats.sent += sent;
+        if result.is_ok() {
+            r.stats.syncs += 1;
+            r.cycle_stamp = hub.clock.now();
+        } else {
+            // Nothing to wait for: the SYNC did not go out.
+            for slot in r.slots.values_mut() {
+                slot.waiting.clear();
+            }
+        }
+    }
+    result?;
+    let deadline = Instant::now() + wait;
+    loop {
+        let pending = lock(&hub.routes)
+            .slots
+            .values()
+            .any(|s| s.waited && !s.waiting.is_empty());
+        let left = deadline.saturating_duration_since(Instant::now());
+        if !pending || left.is_zero() {
+            break;
+        }
+        pump(hub, &mut *bus, left)?;
+    }
+    drop(bus);
+    {
+        let mut r = lock(&hub.routes);
+        if r.slots.values().any(|s| !s.waiting.is_empty()) {
+            r.stats.incomplete_cycles += 1;
+        }
+    }
+    hub.cond.notify_all();
+    Ok(())
 }
 
 fn produce_sync<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
@@ -461,6 +612,96 @@ fn pump<B: CanBus>(hub: &Hub, bus: &mut B, wait: Duration) -> Result<(), BusIoEr
         hub.cond.notify_all();
     }
     result
+}
+
+/// One node's share of its network's process image: the synchronous RPDOs
+/// its driver stages for the next [`CanNetwork::cycle`], the TPDOs it
+/// expects after each SYNC, and the network's cycle, without the bus type
+/// (so a driver generic over its [`CanBus`] can hold it). Cheap to clone.
+#[derive(Clone)]
+pub struct ProcessImage {
+    hub: Arc<Hub>,
+    node: NodeId,
+    run: Arc<dyn Fn() -> Result<(), BusIoError> + Send + Sync>,
+}
+
+impl fmt::Debug for ProcessImage {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("ProcessImage")
+            .field("node", &self.node)
+            .finish_non_exhaustive()
+    }
+}
+
+impl ProcessImage {
+    fn with_slot<T>(&self, f: impl FnOnce(&mut Slot) -> T) -> Option<T> {
+        lock(&self.hub.routes)
+            .slots
+            .get_mut(&self.node.get())
+            .map(f)
+    }
+
+    /// The node.
+    #[must_use]
+    pub const fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// Replaces the node's synchronous RPDOs: sent at every cycle from the
+    /// next one on, until staged again.
+    pub fn stage(&self, rpdos: &[CanFrame]) {
+        self.with_slot(|s| {
+            s.rpdos.clear();
+            s.rpdos.extend_from_slice(rpdos);
+        });
+    }
+
+    /// The TPDO COB-IDs the node sends after each SYNC, and how long (wall
+    /// time) a cycle waits for them.
+    pub fn expect(&self, tpdos: &[u16], timeout: Duration) {
+        self.with_slot(|s| {
+            s.expect = tpdos.to_vec();
+            s.pdo_timeout = timeout;
+            s.waiting.clear();
+        });
+    }
+
+    /// Cycles the network has run so far.
+    #[must_use]
+    pub fn cycles(&self) -> u64 {
+        lock(&self.hub.routes).stats.cycles
+    }
+
+    /// Whether every TPDO the node is expected to send after the last
+    /// cycle's SYNC has arrived (true before the first cycle).
+    #[must_use]
+    pub fn tpdos_complete(&self) -> bool {
+        self.with_slot(|s| s.waiting.is_empty()).unwrap_or(false)
+    }
+
+    /// When the last cycle's SYNC went out (network clock): the instant the
+    /// drives sampled the values of their TPDOs.
+    #[must_use]
+    pub fn cycle_stamp(&self) -> Timestamp {
+        lock(&self.hub.routes).cycle_stamp
+    }
+
+    /// Why the network's last cycle failed, if it did (cleared by the
+    /// next cycle that succeeds).
+    #[must_use]
+    pub fn cycle_error(&self) -> Option<CycleError> {
+        lock(&self.hub.routes).cycle_error.clone()
+    }
+
+    /// Runs one cycle of the whole network ([`CanNetwork::cycle`]): what a
+    /// driver does when it needs the drive to act now (state transitions,
+    /// set-point handshakes) rather than at the loop's next cycle.
+    ///
+    /// # Errors
+    /// The transport's error.
+    pub fn cycle(&self) -> Result<(), BusIoError> {
+        (self.run)()
+    }
 }
 
 /// Emergencies raised by the *other* nodes of a network since the last
@@ -535,6 +776,20 @@ impl<B: CanBus> NodePort<B> {
         let mut s = self.stop.clone();
         s.seen = lock(&self.shared.hub.routes).emergencies.len();
         s
+    }
+
+    /// The node's share of the network's process image.
+    #[must_use]
+    pub fn process_image(&self) -> ProcessImage
+    where
+        B: Send + 'static,
+    {
+        let shared = Arc::clone(&self.shared);
+        ProcessImage {
+            hub: Arc::clone(&self.shared.hub),
+            node: self.node,
+            run: Arc::new(move || run_cycle(&shared)),
+        }
     }
 
     fn pop(&self) -> Option<ReceivedFrame> {
@@ -710,6 +965,43 @@ mod tests {
         drop(a);
         // Dropping a port frees its node id.
         net.port(id(1), NodeOptions::default()).unwrap();
+    }
+
+    #[test]
+    fn a_cycle_is_the_staged_rpdos_and_one_sync() {
+        let (net, mut nodes, _bus, _clock) = rig(16);
+        let a = net.port(id(1), NodeOptions::default()).unwrap();
+        let b = net.port(id(2), NodeOptions::default()).unwrap();
+        let (ia, ib) = (a.process_image(), b.process_image());
+        ia.stage(&[f(0x201, &[1]), f(0x301, &[2])]);
+        ib.stage(&[f(0x202, &[3])]);
+        ia.expect(&[0x181], Duration::ZERO);
+        assert!(ia.tpdos_complete());
+        let seen = |nodes: &mut VirtualEndpoint| -> Vec<u32> {
+            core::iter::from_fn(|| nodes.receive(Duration::ZERO).unwrap())
+                .map(|r| r.frame.id().unwrap().as_raw())
+                .collect()
+        };
+        net.cycle().unwrap();
+        // (The virtual bus delivers one instant's frames by arbitration.)
+        assert_eq!(seen(&mut nodes), [0x080, 0x201, 0x202, 0x301]);
+        let s = net.stats();
+        assert_eq!((s.cycles, s.syncs, s.sent), (1, 1, 4));
+        // Node 1's TPDO did not come: the cycle is incomplete for it only.
+        assert!(!ia.tpdos_complete());
+        assert!(ib.tpdos_complete());
+        assert_eq!(s.incomplete_cycles, 1);
+        // A late TPDO completes it; staged RPDOs go out at every cycle.
+        nodes.send(&f(0x181, &[9])).unwrap();
+        net.poll().unwrap();
+        assert!(ia.tpdos_complete());
+        ib.stage(&[]);
+        net.cycle().unwrap();
+        assert_eq!(seen(&mut nodes), [0x080, 0x201, 0x301]);
+        assert_eq!(ia.cycles(), 2);
+        assert!(ia.cycle_error().is_none());
+        // Syncs of a driver's own are still the network's.
+        assert_eq!(net.stats().syncs, 2);
     }
 
     #[test]

@@ -3,11 +3,15 @@
 use core::fmt;
 use core::time::Duration;
 
-use hotcell_can::canopen::{Message, NmtCommand, NmtState, NodeId, classify};
-use hotcell_can::{CanBus, ReceivedFrame};
+use hotcell_can::canopen::pdo::PdoMapping;
+use hotcell_can::canopen::{CodecError, Message, NmtCommand, NmtState, NodeId, classify};
+use hotcell_can::{CanBus, CanFrame, ReceivedFrame};
 use hotcell_hal::{Clock, Error, ErrorKind, FaultCode, Timestamp};
 
-use crate::canopen::{BusIoError, HeartbeatConsumer, SdoClient, SdoError, send_nmt};
+use crate::canopen::{
+    BusIoError, HeartbeatConsumer, PdoConfig, PdoKind, SdoClient, SdoError, configure_pdo,
+    default_pdo_cob_id, send_nmt,
+};
 
 /// Digital inputs, 8 bits per sub-index (0x6000).
 pub const DIGITAL_INPUTS: u16 = 0x6000;
@@ -115,6 +119,22 @@ pub enum Cia401Error {
         /// What is wrong.
         detail: String,
     },
+    /// The outputs' RPDO could not be built.
+    #[error("{device}: PDO codec error")]
+    Pdo {
+        /// Device name.
+        device: String,
+        /// The codec error.
+        #[source]
+        source: CodecError,
+    },
+    /// [`Cia401Node::write_mapped_outputs`] before
+    /// [`Cia401Node::map_outputs`].
+    #[error("{device}: outputs not mapped to an RPDO")]
+    NotMapped {
+        /// Device name.
+        device: String,
+    },
 }
 
 impl Error for Cia401Error {
@@ -126,14 +146,18 @@ impl Error for Cia401Error {
             Self::NotAnIoNode { .. } => ErrorKind::InvalidData,
             Self::OutOfRange { .. } => ErrorKind::OutOfRange,
             Self::NonFinite { .. } | Self::InvalidConfig { .. } => ErrorKind::InvalidCommand,
-            Self::Size { .. } => ErrorKind::Protocol,
+            Self::Size { .. } | Self::Pdo { .. } => ErrorKind::Protocol,
+            Self::NotMapped { .. } => ErrorKind::InvalidCommand,
         }
     }
 }
 
 /// One CiA 401 I/O node: digital inputs and outputs in 8-bit groups,
-/// 16-bit analogue outputs, all through confirmed SDO transfers (a write
-/// returns once the node acknowledged it; a read asks the node).
+/// 16-bit analogue outputs, through confirmed SDO transfers (a write
+/// returns once the node acknowledged it; a read asks the node) — or, for
+/// the outputs in use, through RPDO1 ([`Cia401Node::map_outputs`], mapped
+/// through SDO at start-up, then [`Cia401Node::write_mapped_outputs`]: one
+/// frame, no SDO round trip).
 ///
 /// - Open: checks the device type (profile 401), reads the device name,
 ///   sets the producer heartbeat, starts the node.
@@ -151,6 +175,15 @@ pub struct Cia401Node<B: CanBus, C: Clock> {
     heartbeat: Option<HeartbeatConsumer>,
     lost: Option<String>,
     fault: Option<FaultCode>,
+    mapped: Option<MappedOutputs>,
+}
+
+/// The outputs RPDO1 carries, and what was last sent in it.
+#[derive(Debug, Clone, Copy)]
+struct MappedOutputs {
+    mapping: [u32; 2],
+    bits: u8,
+    analogue: i16,
 }
 
 impl<B: CanBus, C: Clock> fmt::Debug for Cia401Node<B, C> {
@@ -198,6 +231,7 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
             heartbeat: None,
             lost: None,
             fault: None,
+            mapped: None,
         };
         // The boot-up message predates us.
         while let Ok(Some(_)) = n.bus.receive(Duration::ZERO) {}
@@ -264,13 +298,102 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
         self.fault = None;
     }
 
+    /// Maps digital output group `group` (0x6200:`group`) and analogue
+    /// output `channel` (0x6411:`channel`) to the node's RPDO1 (default
+    /// COB-ID, transmission type 255: applied on receipt), through SDO, and
+    /// reads their present values as the starting output image.
+    ///
+    /// # Errors
+    /// A latched disconnect; the SDO's error (an abort names why the node
+    /// refused the mapping); a wrong size.
+    pub fn map_outputs(&mut self, group: u8, channel: u8) -> Result<(), Cia401Error> {
+        let raw = [
+            u32::from(DIGITAL_OUTPUTS) << 16 | u32::from(group) << 8 | 8,
+            u32::from(ANALOGUE_OUTPUTS) << 16 | u32::from(channel) << 8 | 16,
+        ];
+        let mapping = PdoMapping::try_new(&raw).map_err(|source| Cia401Error::Pdo {
+            device: self.config.name.clone(),
+            source,
+        })?;
+        let pdo = PdoConfig {
+            kind: PdoKind::Rpdo,
+            number: 1,
+            cob_id: default_pdo_cob_id(PdoKind::Rpdo, 1, self.config.node_id),
+            transmission: 255,
+            mapping,
+        };
+        self.with_sdo(|bus, sdo, other| configure_pdo(bus, sdo, &pdo, other))?;
+        let bits = self.read_outputs(group)?;
+        let analogue = self.read_analogue(channel)?;
+        self.mapped = Some(MappedOutputs {
+            mapping: raw,
+            bits,
+            analogue,
+        });
+        Ok(())
+    }
+
+    /// Sends the mapped outputs ([`Cia401Node::map_outputs`]) in RPDO1:
+    /// digital group `bits`, analogue `value`. Unconfirmed (a PDO), but an
+    /// unacknowledged frame latches the disconnect.
+    ///
+    /// # Errors
+    /// [`Cia401Error::NotMapped`]; a latched fault or disconnect; the
+    /// transport's error (→ [`Cia401Error::Disconnected`]).
+    pub fn write_mapped_outputs(&mut self, bits: u8, value: i16) -> Result<(), Cia401Error> {
+        self.check_fault()?;
+        self.service()?;
+        let Some(m) = self.mapped else {
+            return Err(Cia401Error::NotMapped {
+                device: self.config.name.clone(),
+            });
+        };
+        let pdo_err = |device: String| move |source| Cia401Error::Pdo { device, source };
+        let payload = PdoMapping::try_new(&m.mapping)
+            .and_then(|p| p.pack(&[u64::from(bits), u64::from(value as u16)]))
+            .map_err(pdo_err(self.config.name.clone()))?;
+        let cob = default_pdo_cob_id(PdoKind::Rpdo, 1, self.config.node_id);
+        let frame = CanFrame::standard(cob, &payload)
+            .map_err(|e| pdo_err(self.config.name.clone())(e.into()))?;
+        if let Err(e) = self.bus.send(&frame) {
+            return Err(self.bus_failed(BusIoError::new(e)));
+        }
+        self.mapped = Some(MappedOutputs {
+            bits,
+            analogue: value,
+            ..m
+        });
+        Ok(())
+    }
+
+    /// The mapped outputs as last sent (digital group, analogue value),
+    /// after the link checks (heartbeat, boot-up, EMCY).
+    ///
+    /// # Errors
+    /// [`Cia401Error::NotMapped`]; a latched disconnect.
+    pub fn mapped_outputs(&mut self) -> Result<(u8, i16), Cia401Error> {
+        self.service()?;
+        self.mapped
+            .map(|m| (m.bits, m.analogue))
+            .ok_or_else(|| Cia401Error::NotMapped {
+                device: self.config.name.clone(),
+            })
+    }
+
     /// Writes digital output group `group` (0x6200:`group`, 8 bits).
     ///
     /// # Errors
     /// A latched fault or disconnect, the SDO's error.
     pub fn write_outputs(&mut self, group: u8, bits: u8) -> Result<(), Cia401Error> {
         self.check_fault()?;
-        self.download(DIGITAL_OUTPUTS, group, &[bits])
+        self.download(DIGITAL_OUTPUTS, group, &[bits])?;
+        if let Some(m) = &mut self.mapped
+            && m.mapping[0] >> 8 & 0xFF == u32::from(group)
+        {
+            // The RPDO's image follows (the next RPDO keeps the lines).
+            m.bits = bits;
+        }
+        Ok(())
     }
 
     /// Reads digital output group `group` back from the node.
@@ -298,7 +421,13 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
     /// SDO abort naming why).
     pub fn write_analogue(&mut self, channel: u8, value: i16) -> Result<(), Cia401Error> {
         self.check_fault()?;
-        self.download(ANALOGUE_OUTPUTS, channel, &value.to_le_bytes())
+        self.download(ANALOGUE_OUTPUTS, channel, &value.to_le_bytes())?;
+        if let Some(m) = &mut self.mapped
+            && m.mapping[1] >> 8 & 0xFF == u32::from(channel)
+        {
+            m.analogue = value;
+        }
+        Ok(())
     }
 
     /// Reads analogue output `channel` back from the node.

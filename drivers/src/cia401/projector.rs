@@ -23,14 +23,18 @@ pub struct LaserWiring {
 /// A projector whose laser enable is a digital output bit and whose
 /// intensity is an analogue output of a [`Cia401Node`].
 ///
-/// - [`Projector::set_enabled`] reads the output group back from the node,
-///   changes the enable bit only, and writes it (the other lines keep
-///   their state); [`Projector::is_enabled`] reads it from the node.
+/// - [`Cia401Projector::new`] maps the enable group and the intensity
+///   channel to the node's RPDO1 through SDO ([`Cia401Node::map_outputs`],
+///   which also reads their present values); afterwards SDO is not used:
+///   every switch and intensity change is one RPDO carrying both.
+/// - [`Projector::set_enabled`] changes the enable bit only of the group's
+///   output image (the other lines keep their state) and sends it;
+///   [`Projector::is_enabled`] reports the image after the link checks.
 /// - [`ProjectorIntensity::set_intensity`] refuses NaN
 ///   ([`hotcell_hal::ErrorKind::InvalidCommand`]) and values outside
 ///   `[0, 1]` ([`hotcell_hal::ErrorKind::OutOfRange`]) before sending;
-///   writes `round(i · full_scale)`; [`ProjectorIntensity::intensity`]
-///   reads the output back and divides.
+///   sends `round(i · full_scale)`; [`ProjectorIntensity::intensity`]
+///   divides the image's value.
 /// - Errors as [`Cia401Node`]'s: a lost node reports
 ///   [`hotcell_hal::ErrorKind::Disconnected`].
 #[derive(Debug)]
@@ -41,11 +45,13 @@ pub struct Cia401Projector<B: CanBus, C: Clock> {
 }
 
 impl<B: CanBus, C: Clock> Cia401Projector<B, C> {
-    /// The projector on an opened node; switches the laser off.
+    /// The projector on an opened node: maps its outputs to RPDO1, switches
+    /// the laser off.
     ///
     /// # Errors
     /// [`Cia401Error::InvalidConfig`] for a bit above 7 or a full scale
-    /// not positive; the node's errors switching the laser off.
+    /// not positive; the node's errors mapping the outputs and switching
+    /// the laser off.
     pub fn new(
         node: Cia401Node<B, C>,
         wiring: LaserWiring,
@@ -60,6 +66,8 @@ impl<B: CanBus, C: Clock> Cia401Projector<B, C> {
                 ),
             });
         }
+        let mut node = node;
+        node.map_outputs(wiring.enable_group, wiring.intensity_channel)?;
         let mut p = Self {
             node,
             wiring,
@@ -107,18 +115,17 @@ impl<B: CanBus, C: Clock> Device for Cia401Projector<B, C> {
 
 impl<B: CanBus, C: Clock> Projector for Cia401Projector<B, C> {
     fn set_enabled(&mut self, on: bool) -> Result<(), Cia401Error> {
-        let g = self.wiring.enable_group;
-        let bits = self.node.read_outputs(g)?;
+        let (bits, value) = self.node.mapped_outputs()?;
         let new = if on {
             bits | self.mask()
         } else {
             bits & !self.mask()
         };
-        self.node.write_outputs(g, new)
+        self.node.write_mapped_outputs(new, value)
     }
 
     fn is_enabled(&mut self) -> Result<bool, Cia401Error> {
-        Ok(self.node.read_outputs(self.wiring.enable_group)? & self.mask() != 0)
+        Ok(self.node.mapped_outputs()?.0 & self.mask() != 0)
     }
 
     fn pattern(&self) -> &BeamPattern {
@@ -146,11 +153,12 @@ impl<B: CanBus, C: Clock> ProjectorIntensity for Cia401Projector<B, C> {
             });
         }
         let raw = (intensity * f64::from(self.wiring.full_scale)).round() as i16;
-        self.node.write_analogue(self.wiring.intensity_channel, raw)
+        let (bits, _) = self.node.mapped_outputs()?;
+        self.node.write_mapped_outputs(bits, raw)
     }
 
     fn intensity(&mut self) -> Result<f64, Cia401Error> {
-        let raw = self.node.read_analogue(self.wiring.intensity_channel)?;
+        let (_, raw) = self.node.mapped_outputs()?;
         Ok(f64::from(raw) / f64::from(self.wiring.full_scale))
     }
 }

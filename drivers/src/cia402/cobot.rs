@@ -1,15 +1,16 @@
 //! The cobot's actuators on CiA 402 drives: [`Cia402Wheel`] (a steering
-//! motor in profile position mode) and [`Cia402Cylinder`] (the power
-//! cylinder's motor in profile velocity mode), each a [`Cia402Servo`]
-//! seen through the HAL trait of the actuator.
+//! motor in cyclic synchronous position mode, rate-limited by the master)
+//! and [`Cia402Cylinder`] (the power cylinder's motor in the configured
+//! velocity mode), each a [`Cia402Servo`] seen through the HAL trait of the
+//! actuator.
 
 use hotcell_can::CanBus;
 use hotcell_hal::cylinder::{CylinderLimits, CylinderState, PowerCylinder};
 use hotcell_hal::servo::{Servo, ServoPosition, ServoVelocity};
-use hotcell_hal::wheel::{SteeredWheel, SteeringLimits, SteeringState};
+use hotcell_hal::wheel::{SteeredWheel, SteeringLimits, SteeringRateLimit, SteeringState};
 use hotcell_hal::{Clock, Device, DeviceClass, DeviceInfo, ErrorType, Health};
 
-use super::driver::{Cia402Error, Cia402Servo};
+use super::driver::{Cia402Error, Cia402Servo, PositionMode};
 
 /// A steered wheel's steering motor on a CiA 402 drive.
 ///
@@ -18,12 +19,13 @@ use super::driver::{Cia402Error, Cia402Servo};
 ///   φ = 0); the angle range is the servo's travel, the rate limit its
 ///   `max_velocity`. A range reaching ±π/2 is refused at construction
 ///   (the wheel would decouple).
-/// - Set-points go in **profile position** mode: the drive's own profile
-///   generator slews to the angle. No configurable rate limit
-///   ([`hotcell_hal::wheel::SteeringRateLimit`]) is offered: it needs the
-///   drive's profile velocity (0x6081) or cyclic synchronous position with
-///   a path interpolated by the master, neither of which the driver does
-///   yet.
+/// - Set-points go in **cyclic synchronous position** mode (the servo's
+///   [`super::Cia402Config::position_mode`] must be
+///   [`PositionMode::CyclicSync`]): the master moves the set-point towards
+///   the commanded angle by at most the steering rate limit per cycle and
+///   sends it at every SYNC. The rate limit ([`SteeringRateLimit`]) is
+///   therefore the master's: the drive's own profile velocity (0x6081) has
+///   no part in CSP.
 /// - The drive is enabled by [`Cia402Wheel::new`]; after a fault,
 ///   [`Cia402Wheel::servo_mut`] gives access to `reset_fault` and
 ///   `enable`.
@@ -37,10 +39,17 @@ impl<B: CanBus, C: Clock> Cia402Wheel<B, C> {
     /// The wheel on an opened drive; enables it (it holds its angle).
     ///
     /// # Errors
-    /// [`Cia402Error::InvalidConfig`] for an angle range reaching ±π/2;
-    /// the drive's errors while enabling.
+    /// [`Cia402Error::InvalidConfig`] for an angle range reaching ±π/2 or
+    /// a servo not configured for cyclic synchronous position; the drive's
+    /// errors while enabling.
     pub fn new(mut servo: Cia402Servo<B, C>) -> Result<Self, Cia402Error> {
         let l = servo.config().limits;
+        if servo.config().position_mode != PositionMode::CyclicSync {
+            return Err(Cia402Error::InvalidConfig {
+                device: servo.config().name.clone(),
+                detail: "a steered wheel runs in cyclic synchronous position mode".into(),
+            });
+        }
         let half_pi = core::f64::consts::FRAC_PI_2;
         if l.position.min() <= -half_pi || l.position.max() >= half_pi {
             return Err(Cia402Error::InvalidConfig {
@@ -107,10 +116,21 @@ impl<B: CanBus, C: Clock> SteeredWheel for Cia402Wheel<B, C> {
     }
 }
 
+impl<B: CanBus, C: Clock> SteeringRateLimit for Cia402Wheel<B, C> {
+    fn set_rate_limit(&mut self, rate: f64) -> Result<(), Cia402Error> {
+        self.servo.set_position_rate_limit(rate)
+    }
+
+    fn rate_limit(&self) -> f64 {
+        self.servo.position_rate_limit()
+    }
+}
+
 /// The power cylinder's motor on a CiA 402 drive.
 ///
-/// - ω (rad/s) is the drive's velocity in **profile velocity** mode
-///   (0x60FF), scaled by [`super::Cia402Config::velocity`]; the
+/// - ω (rad/s) is the drive's velocity (0x60FF) in profile or cyclic
+///   synchronous velocity mode ([`super::Cia402Config::velocity_mode`]),
+///   scaled by [`super::Cia402Config::velocity`]; the
 ///   accumulated angle is its position (0x6064), scaled by
 ///   [`super::Cia402Config::position`] — a 32-bit count, so choose the
 ///   counts per rad for the travel the cell needs before it wraps.

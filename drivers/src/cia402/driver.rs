@@ -21,7 +21,8 @@ use hotcell_hal::{
 };
 
 use crate::canopen::network::{
-    CanNetwork, EmergencyCause, NetworkEmergency, NodeOptions, NodePort, NodeTaken, StopSignal,
+    CanNetwork, EmergencyCause, NetworkEmergency, NodeOptions, NodePort, NodeTaken, ProcessImage,
+    StopSignal,
 };
 use crate::canopen::{
     BusIoError, HeartbeatConsumer, PdoConfig, PdoKind, SdoClient, SdoError, configure_pdo,
@@ -74,6 +75,53 @@ pub struct Cia402Config {
     pub sdo_timeout: Duration,
     /// Wall time to wait for the TPDOs after a SYNC.
     pub pdo_timeout: Duration,
+    /// How position commands reach the drive.
+    pub position_mode: PositionMode,
+    /// How velocity commands reach the drive.
+    pub velocity_mode: VelocityMode,
+    /// The bus cycle the drive runs at (the network's or the caller's
+    /// loop period): in cyclic synchronous position mode the set-point
+    /// moves by at most the rate limit times this per update.
+    pub cycle: Duration,
+}
+
+/// How [`ServoPosition::command_position`] drives the drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PositionMode {
+    /// Profile position (1): the target is handed over once (new-set-point
+    /// handshake, several bus cycles) and the drive's own profile
+    /// generator moves there.
+    #[default]
+    Profile,
+    /// Cyclic synchronous position (8): the master interpolates. The
+    /// commanded position is a goal; at every update (each HAL call, at
+    /// most one cycle's worth per [`Cia402Config::cycle`]) the driver moves
+    /// the set-point towards it by at most the rate limit
+    /// ([`Cia402Servo::set_position_rate_limit`], the joint's
+    /// `max_velocity` by default) and stages it for the next SYNC.
+    CyclicSync,
+}
+
+/// How [`ServoVelocity::command_velocity`] drives the drive.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum VelocityMode {
+    /// Profile velocity (3): the drive ramps to the target itself.
+    #[default]
+    Profile,
+    /// Cyclic synchronous velocity (9): the set-point is sent at every
+    /// SYNC and taken at the SYNC.
+    CyclicSync,
+}
+
+/// The master-side interpolation of cyclic synchronous position.
+#[derive(Debug, Clone, Copy)]
+struct Interpolation {
+    /// The commanded position, SI.
+    goal: f64,
+    /// The set-point in force, SI.
+    setpoint: f64,
+    /// When it was last moved.
+    last: Timestamp,
 }
 
 /// An error of the CiA 402 driver.
@@ -295,19 +343,15 @@ struct Feedback {
     stamp: Timestamp,
 }
 
-/// A new set-point of one of the driver's modes.
-#[derive(Debug, Clone, Copy)]
-enum Setpoint {
-    Velocity(i32),
-    Torque(i16),
-}
-
 /// One CiA 402 drive node on a CAN bus, as a HAL servo.
 ///
-/// - Each HAL call runs bus cycles (RPDO1 + RPDO2 + SYNC → TPDO1 + TPDO2)
-///   and updates the cached feedback; [`Servo::state`] converts it to SI
-///   through the configured scales, stamped with the driver's clock when
-///   the TPDOs arrived.
+/// - Alone on its bus, each HAL call runs bus cycles (RPDO1 + RPDO2 + SYNC
+///   → TPDO1 + TPDO2). On a network the steady-state calls stage the RPDOs
+///   for the network's next cycle and read the TPDOs of its last one (see
+///   the [module docs](super)). [`Servo::state`] converts the feedback to
+///   SI through the configured scales, stamped when the TPDOs arrived
+///   (alone: the driver's clock; on a network: the cycle's SYNC, on the
+///   network's clock).
 /// - [`Servo::enable`] first makes the set-points "hold here" (target
 ///   position = actual position, zero velocity and torque, profile
 ///   position mode, no new set-point), then runs the power state machine
@@ -319,10 +363,8 @@ enum Setpoint {
 ///   outside [`Cia402Config::limits`] → [`ErrorKind::OutOfRange`], a drive
 ///   not in operation enabled → [`ErrorKind::InvalidCommand`]; nothing is
 ///   sent then.
-/// - Drives take set-points on change. Before switching to velocity or
-///   torque mode the driver makes that mode's target object differ from
-///   the set-point about to be sent (the old mode ignores the object), so
-///   the new set-point is always a change.
+/// - Drives take the set-points in force at every SYNC (cyclic synchronous
+///   semantics); on a mode change a drive holds until the next SYNC.
 /// - An unacknowledged frame, a bus-off controller, heartbeat loss (no
 ///   heartbeat for [`Cia402Config::heartbeat_timeout`], timed on the
 ///   driver's clock when the frames are read) or a boot-up message latch
@@ -350,6 +392,15 @@ pub struct Cia402Servo<B: CanBus, C: Clock = MonotonicClock> {
     malformed: u64,
     stop: Option<StopSignal>,
     emergency: Option<NetworkEmergency>,
+    /// On a network: its process image (set-points staged, the network
+    /// cycles); none: the driver is its bus' SYNC producer.
+    image: Option<ProcessImage>,
+    /// The network cycle whose TPDOs were last checked.
+    checked_cycle: u64,
+    /// Cyclic synchronous position: the path to the goal.
+    interp: Option<Interpolation>,
+    /// The position set-point's rate limit, SI.
+    rate_limit: f64,
 }
 
 impl<B: CanBus, C: Clock> fmt::Debug for Cia402Servo<B, C> {
@@ -377,7 +428,7 @@ impl<B: CanBus> Cia402Servo<B, MonotonicClock> {
     }
 }
 
-impl<B: CanBus, C: Clock> Cia402Servo<NodePort<B>, C> {
+impl<B: CanBus + Send + 'static, C: Clock> Cia402Servo<NodePort<B>, C> {
     /// Opens drive `config.node_id` of a shared `network` (its port
     /// watched for heartbeat loss at [`Cia402Config::heartbeat_timeout`])
     /// and arms the network's emergency stop: when another node of the
@@ -405,9 +456,10 @@ impl<B: CanBus, C: Clock> Cia402Servo<NodePort<B>, C> {
                 detail: e.to_string(),
             })?;
         let stop = port.stop_signal();
-        let mut d = Self::open_with_clock(port, config, clock)?;
-        d.stop = Some(stop);
-        Ok(d)
+        let image = port.process_image();
+        let n = u16::from(config.node_id.get());
+        image.expect(&[0x180 + n, 0x280 + n], config.pdo_timeout);
+        Self::open_inner(port, config, clock, Some((image, stop)))
     }
 }
 
@@ -431,6 +483,15 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
     /// [`Cia402Error::ModeNotAccepted`], [`Cia402Error::Disconnected`],
     /// [`Cia402Error::NoPdo`] from the start-up exchanges.
     pub fn open_with_clock(bus: B, config: Cia402Config, clock: C) -> Result<Self, Cia402Error> {
+        Self::open_inner(bus, config, clock, None)
+    }
+
+    fn open_inner(
+        bus: B,
+        config: Cia402Config,
+        clock: C,
+        network: Option<(ProcessImage, StopSignal)>,
+    ) -> Result<Self, Cia402Error> {
         let l = config.limits;
         let invalid = |detail: String| Cia402Error::InvalidConfig {
             device: config.name.clone(),
@@ -481,7 +542,15 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
             malformed: 0,
             stop: None,
             emergency: None,
+            image: None,
+            checked_cycle: 0,
+            interp: None,
+            rate_limit: l.max_velocity,
         };
+        if let Some((image, stop)) = network {
+            d.image = Some(image);
+            d.stop = Some(stop);
+        }
         // Whatever waits (the boot-up message) predates us.
         while d.receive(Duration::ZERO)?.is_some() {}
         let dt = le_u32(&d.upload(p402::DEVICE_TYPE, 0)?);
@@ -815,9 +884,11 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
 
     // ----- cycles -------------------------------------------------------
 
-    /// One bus cycle: RPDOs, SYNC, TPDOs.
-    fn cycle(&mut self) -> Result<(), Cia402Error> {
+    /// The RPDOs of the current controlword and set-points, after the
+    /// link, heartbeat and network-emergency checks.
+    fn prepare(&mut self) -> Result<[CanFrame; 2], Cia402Error> {
         self.ensure_link()?;
+        self.interpolate();
         self.drain()?;
         self.check_heartbeat()?;
         if let Some(e) = self.stop.as_mut().and_then(StopSignal::take)
@@ -852,9 +923,27 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
             .map_err(|e| pdo_err(self, e.into()))?;
         let f2 = CanFrame::standard(default_pdo_cob_id(PdoKind::Rpdo, 2, node), &r2)
             .map_err(|e| pdo_err(self, e.into()))?;
+        Ok([f1, f2])
+    }
+
+    /// One bus cycle now: RPDOs, SYNC, TPDOs. On a network, a cycle of the
+    /// whole network (one SYNC for every node), with this drive's
+    /// set-points staged first.
+    fn cycle(&mut self) -> Result<(), Cia402Error> {
+        let frames = self.prepare()?;
         self.got = [false; 2];
-        self.send(&f1)?;
-        self.send(&f2)?;
+        if let Some(image) = self.image.clone() {
+            image.stage(&frames);
+            if let Err(e) = image.cycle() {
+                return Err(self.bus_failed("network cycle", e));
+            }
+            self.drain()?;
+            self.check_heartbeat()?;
+            return self.check_image(&image, true);
+        }
+        for f in &frames {
+            self.send(f)?;
+        }
         self.send(&sync_frame())?;
         let deadline = Instant::now() + self.config.pdo_timeout;
         while self.got != [true; 2] {
@@ -876,6 +965,92 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
         }
         self.timed_out = false;
         self.fb.stamp = self.clock.now();
+        Ok(())
+    }
+
+    /// Cyclic synchronous position: moves the set-point towards the goal
+    /// by at most the rate limit times the time since the last move
+    /// (capped at one [`Cia402Config::cycle`]).
+    fn interpolate(&mut self) {
+        if self.mode != Some(Mode::CyclicSyncPosition) {
+            return;
+        }
+        let Some(ip) = &mut self.interp else {
+            return;
+        };
+        let now = self.clock.now();
+        let dt = now.saturating_since(ip.last).min(self.config.cycle);
+        ip.last = now;
+        let step = self.rate_limit * dt.as_secs_f64();
+        let next = ip.setpoint + (ip.goal - ip.setpoint).clamp(-step, step);
+        if let Ok(c) = self.config.position.to_counts(next, 32) {
+            ip.setpoint = next;
+            self.targets.position = c as i32;
+        }
+    }
+
+    /// The position set-point's rate limit (cyclic synchronous position).
+    #[must_use]
+    pub const fn position_rate_limit(&self) -> f64 {
+        self.rate_limit
+    }
+
+    /// Sets the rate limit of the cyclic synchronous position set-point
+    /// stream, rad/s (or m/s).
+    ///
+    /// # Errors
+    /// [`Cia402Error::NonFinite`] for NaN or infinity,
+    /// [`Cia402Error::OutOfRange`] when not positive or above the joint's
+    /// `max_velocity`; the limit is unchanged then.
+    pub fn set_position_rate_limit(&mut self, rate: f64) -> Result<(), Cia402Error> {
+        const WHAT: &str = "position rate limit";
+        self.finite(WHAT, rate)?;
+        let max = self.config.limits.max_velocity;
+        if !(rate > 0.0 && rate <= max) {
+            return Err(Cia402Error::OutOfRange {
+                device: self.name(),
+                what: WHAT,
+                value: rate,
+                bounds: Bounds::try_new(0.0, max).unwrap_or(Bounds::ZERO),
+            });
+        }
+        self.rate_limit = rate;
+        Ok(())
+    }
+
+    /// The bus I/O of a steady-state HAL call (reading the state, a
+    /// cyclic set-point). Alone on its bus the driver runs a cycle; on a
+    /// network it stages its RPDOs for the network's next cycle and reads
+    /// the TPDOs of the last one (no SYNC of its own).
+    fn io(&mut self) -> Result<(), Cia402Error> {
+        let Some(image) = self.image.clone() else {
+            return self.cycle();
+        };
+        let frames = self.prepare()?;
+        image.stage(&frames);
+        self.check_image(&image, false)
+    }
+
+    /// After the network's last cycle: its failure, or this drive's TPDOs
+    /// missing from it.
+    fn check_image(&mut self, image: &ProcessImage, fresh: bool) -> Result<(), Cia402Error> {
+        if let Some(e) = image.cycle_error() {
+            return Err(self.bus_failed("network cycle", BusIoError::new(e)));
+        }
+        let n = image.cycles();
+        if fresh || n != self.checked_cycle {
+            self.checked_cycle = n;
+            self.timed_out = !image.tpdos_complete();
+            if !self.timed_out {
+                self.fb.stamp = image.cycle_stamp();
+            }
+        }
+        if self.timed_out {
+            return Err(Cia402Error::NoPdo {
+                device: self.name(),
+                timeout: self.config.pdo_timeout,
+            });
+        }
         Ok(())
     }
 
@@ -962,27 +1137,11 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
         }
     }
 
-    /// Selects `mode`; `next` is the set-point about to be sent in it.
-    fn select_mode(&mut self, mode: Mode, next: Option<Setpoint>) -> Result<(), Cia402Error> {
+    /// Selects `mode` (the drive holds its position until the mode's
+    /// set-point reaches it at the next SYNC).
+    fn select_mode(&mut self, mode: Mode) -> Result<(), Cia402Error> {
         if self.mode == Some(mode) {
             return Ok(());
-        }
-        // The drive takes set-points on change and, on a mode change,
-        // remembers the new mode's target object as the one in force: make
-        // it differ from the set-point to come (the old mode ignores it).
-        let nudged = match next {
-            Some(Setpoint::Velocity(v)) if self.targets.velocity == v => {
-                self.targets.velocity = v.checked_add(1).unwrap_or(v - 1);
-                true
-            }
-            Some(Setpoint::Torque(e)) if self.targets.torque == e => {
-                self.targets.torque = e.checked_add(1).unwrap_or(e - 1);
-                true
-            }
-            _ => false,
-        };
-        if nudged {
-            self.cycle()?;
         }
         self.write_mode(mode)
     }
@@ -1026,8 +1185,28 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
         }
     }
 
+    /// A cyclic synchronous position goal (checked, converted): entering
+    /// the mode the set-point starts at the actual position.
+    fn command_csp(&mut self, position: f64) -> Result<(), Cia402Error> {
+        if self.mode != Some(Mode::CyclicSyncPosition) || self.interp.is_none() {
+            let here = self.config.position.to_si(i64::from(self.fb.position));
+            self.targets.position = self.fb.position;
+            self.interp = Some(Interpolation {
+                goal: here,
+                setpoint: here,
+                last: self.clock.now(),
+            });
+            self.select_mode(Mode::CyclicSyncPosition)?;
+        }
+        if let Some(ip) = &mut self.interp {
+            ip.goal = position;
+        }
+        self.cw = CW_ENABLED;
+        self.after_command("position")
+    }
+
     fn after_command(&mut self, what: &'static str) -> Result<(), Cia402Error> {
-        self.cycle()?;
+        self.io()?;
         self.check_fault()?;
         self.require_enabled(what)
     }
@@ -1072,10 +1251,11 @@ impl<B: CanBus, C: Clock> Servo for Cia402Servo<B, C> {
         }
         // Hold here: target position = actual, nothing else commanded.
         self.cw &= !(p402::CW_NEW_SETPOINT | p402::CW_FAULT_RESET);
+        self.interp = None;
         self.targets.position = self.fb.position;
         self.targets.velocity = 0;
         self.targets.torque = 0;
-        self.select_mode(Mode::ProfilePosition, None)?;
+        self.select_mode(Mode::ProfilePosition)?;
         self.cycle_until(State::OperationEnabled, |s| {
             command_towards_enabled(s)
                 .ok()
@@ -1107,7 +1287,7 @@ impl<B: CanBus, C: Clock> Servo for Cia402Servo<B, C> {
 
     fn is_enabled(&mut self) -> Result<bool, Cia402Error> {
         self.precheck()?;
-        self.cycle()?;
+        self.io()?;
         self.check_fault()?;
         Ok(self.state_now()? == State::OperationEnabled)
     }
@@ -1149,7 +1329,7 @@ impl<B: CanBus, C: Clock> Servo for Cia402Servo<B, C> {
 
     fn state(&mut self) -> Result<JointState, Cia402Error> {
         self.precheck()?;
-        self.cycle()?;
+        self.io()?;
         self.check_fault()?;
         Ok(JointState {
             stamp: self.fb.stamp,
@@ -1172,7 +1352,10 @@ impl<B: CanBus, C: Clock> ServoPosition for Cia402Servo<B, C> {
             .to_counts(position, 32)
             .map_err(self.scale_err(WHAT))?;
         self.require_enabled(WHAT)?;
-        self.select_mode(Mode::ProfilePosition, None)?;
+        if self.config.position_mode == PositionMode::CyclicSync {
+            return self.command_csp(position);
+        }
+        self.select_mode(Mode::ProfilePosition)?;
         self.targets.position = counts as i32;
         self.cw = CW_ENABLED | p402::CW_NEW_SETPOINT | p402::CW_CHANGE_IMMEDIATELY;
         let mut acked = false;
@@ -1217,7 +1400,10 @@ impl<B: CanBus, C: Clock> ServoVelocity for Cia402Servo<B, C> {
             .rate_to_counts(velocity, 32)
             .map_err(self.scale_err(WHAT))? as i32;
         self.require_enabled(WHAT)?;
-        self.select_mode(Mode::ProfileVelocity, Some(Setpoint::Velocity(counts)))?;
+        self.select_mode(match self.config.velocity_mode {
+            VelocityMode::Profile => Mode::ProfileVelocity,
+            VelocityMode::CyclicSync => Mode::CyclicSyncVelocity,
+        })?;
         self.targets.velocity = counts;
         self.cw = CW_ENABLED;
         self.after_command(WHAT)
@@ -1237,7 +1423,7 @@ impl<B: CanBus, C: Clock> ServoTorque for Cia402Servo<B, C> {
             .to_counts(effort, 16)
             .map_err(self.scale_err(WHAT))? as i16;
         self.require_enabled(WHAT)?;
-        self.select_mode(Mode::CyclicSyncTorque, Some(Setpoint::Torque(counts)))?;
+        self.select_mode(Mode::CyclicSyncTorque)?;
         self.targets.torque = counts;
         self.cw = CW_ENABLED;
         self.after_command(WHAT)

@@ -8,21 +8,37 @@
 //! SDO ([`RPDO1_MAP`] … [`TPDO2_MAP`], all synchronous, on their default
 //! COB-IDs), sets the producer heartbeat (0x1017) and starts the node.
 //!
-//! Every HAL call is one or more bus cycles: the RPDOs with the current
-//! controlword and set-points, a SYNC, then the TPDOs with the statusword
-//! and the actual values, which update the cached feedback. With the
-//! virtual bus' lockstep responders the TPDOs arrive inside the SYNC's
-//! `send`; on a real bus the driver waits up to
-//! [`Cia402Config::pdo_timeout`] for them.
+//! A bus cycle is the RPDOs with the current controlword and set-points, a
+//! SYNC, then the TPDOs with the statusword and the actual values, which
+//! update the cached feedback. With the virtual bus' lockstep responders
+//! the TPDOs arrive inside the SYNC's `send`; on a real bus the driver (or
+//! the network) waits up to [`Cia402Config::pdo_timeout`] for them.
 //!
-//! Modes (written to 0x6060, checked in 0x6061 by SDO):
-//! - position: **profile position** (1). A target is sent once with the
-//!   new-set-point bit (4) and change-set-immediately bit (5), the driver
-//!   waits for the set-point acknowledge (statusword bit 12) and clears
-//!   bit 4 again; the drive's own profile generator limits speed and
-//!   acceleration. Cyclic synchronous position would need the master to
-//!   interpolate the path, which the HAL's "go to" command does not ask for.
-//! - velocity: profile velocity (3), target 0x60FF.
+//! - **On a shared network** ([`Cia402Servo::open_on_network`]) the
+//!   network is the bus' one SYNC producer and runs one cycle per tick
+//!   ([`crate::canopen::network::CanNetwork::cycle`], called by the loop —
+//!   or, in lockstep tests, by whoever steps the cell). The steady-state
+//!   HAL calls ([`hotcell_hal::servo::Servo::state`], the cyclic
+//!   set-points) only stage RPDOs in the network's process image and read
+//!   the TPDOs of its last cycle: no SYNC of their own. Calls that need the
+//!   drive to act at once — enabling, disabling, fault reset, quick stop,
+//!   the profile-position handshake — run network cycles themselves.
+//! - **Alone on its bus** ([`Cia402Servo::open`]) the driver is the SYNC
+//!   producer and every HAL call runs a cycle.
+//!
+//! Modes (written to 0x6060, checked in 0x6061 by SDO), from
+//! [`Cia402Config::position_mode`] and [`Cia402Config::velocity_mode`]:
+//! - position, [`PositionMode::Profile`]: **profile position** (1). A
+//!   target is sent once with the new-set-point bit (4) and
+//!   change-set-immediately bit (5), the driver waits for the set-point
+//!   acknowledge (statusword bit 12) and clears bit 4 again; the drive's
+//!   own profile generator limits speed and acceleration.
+//! - position, [`PositionMode::CyclicSync`]: **cyclic synchronous
+//!   position** (8). The master interpolates: the set-point moves towards
+//!   the commanded position by at most the rate limit per cycle and is sent
+//!   at every SYNC.
+//! - velocity: profile velocity (3) or cyclic synchronous velocity (9),
+//!   target 0x60FF sent at every SYNC.
 //! - torque: cyclic synchronous torque (10), target 0x6071 in per mille of
 //!   the rated torque.
 //!
@@ -33,5 +49,6 @@ mod driver;
 
 pub use cobot::{Cia402Cylinder, Cia402Wheel};
 pub use driver::{
-    Cia402Config, Cia402Error, Cia402Servo, RPDO1_MAP, RPDO2_MAP, TPDO1_MAP, TPDO2_MAP,
+    Cia402Config, Cia402Error, Cia402Servo, PositionMode, RPDO1_MAP, RPDO2_MAP, TPDO1_MAP,
+    TPDO2_MAP, VelocityMode,
 };

@@ -20,7 +20,9 @@ use hotcell_drivers::can::{
 };
 use hotcell_drivers::canopen::network::{CanNetwork, NetworkConfig, NodeOptions, NodePort};
 use hotcell_drivers::cia401::{Cia401Config, Cia401Node, Cia401Projector, LaserWiring};
-use hotcell_drivers::cia402::{Cia402Config, Cia402Cylinder, Cia402Servo, Cia402Wheel};
+use hotcell_drivers::cia402::{
+    Cia402Config, Cia402Cylinder, Cia402Servo, Cia402Wheel, PositionMode, VelocityMode,
+};
 use hotcell_drivers::scale::Scale;
 use hotcell_hal::camera::CameraIntrinsics;
 use hotcell_hal::conformance::{Harness, Outcome, cobot, projector, servo};
@@ -329,6 +331,9 @@ pub fn servo_config(name: &str, node: NodeId, t: &impl Transport) -> Cia402Confi
         heartbeat_timeout: HB_TIMEOUT,
         sdo_timeout: t.sdo_timeout(),
         pdo_timeout: t.pdo_timeout(),
+        position_mode: PositionMode::Profile,
+        velocity_mode: VelocityMode::Profile,
+        cycle: CYCLE,
     }
 }
 
@@ -472,6 +477,10 @@ pub fn cobot_drive_config(
         heartbeat_timeout: Duration::from_millis(100),
         sdo_timeout: t.sdo_timeout(),
         pdo_timeout: t.pdo_timeout(),
+        // The wheel's angle and the cylinder's ω go out at every SYNC.
+        position_mode: PositionMode::CyclicSync,
+        velocity_mode: VelocityMode::CyclicSync,
+        cycle: CYCLE,
     }
 }
 
@@ -544,6 +553,9 @@ impl<B: CanBus> Harness for CobotRig<B> {
             c.advance(Duration::ZERO);
         }
         self.wire.settle();
+        // The bus cycle: staged set-points, one SYNC, the TPDOs. (Unplugged,
+        // it fails; the drivers learn it from the network.)
+        let _ = self.net.cycle();
     }
     fn disconnect(&mut self) {
         if !self.wire.unplug() {
@@ -593,7 +605,7 @@ pub fn cobot_rig<T: Transport>(t: &T, with_wheel: bool, with_cylinder: bool) -> 
 }
 
 /// The steering driver of `w0` on the rig's network.
-pub fn open_wheel<B: CanBus>(
+pub fn open_wheel<B: CanBus + Send + 'static>(
     r: &CobotRig<B>,
     t: &impl Transport,
 ) -> Cia402Wheel<NodePort<B>, ManualClock> {
@@ -607,7 +619,7 @@ pub fn open_wheel<B: CanBus>(
 }
 
 /// The cylinder driver on the rig's network.
-pub fn open_cylinder<B: CanBus>(
+pub fn open_cylinder<B: CanBus + Send + 'static>(
     r: &CobotRig<B>,
     t: &impl Transport,
 ) -> Cia402Cylinder<NodePort<B>, ManualClock> {
@@ -636,6 +648,8 @@ pub fn wheel_and_cylinder_conform<T: Transport>(t: &T) {
     );
     let tol = cobot_tol();
     cobot::steering(&mut wheel, &mut r, &tol).unwrap();
+    // The steering rate limit, master-side in the CSP set-point stream.
+    cobot::rate_limit(&mut wheel, &mut r, &tol).unwrap();
     cobot::cylinder(&mut cyl, &mut r, &tol).unwrap();
     // The wheel held its angle while the cylinder ran.
     assert!(wheel.state().unwrap().angle.abs() <= tol.angle);
@@ -777,16 +791,45 @@ pub fn projector_opens_and_switches<T: Transport>(t: &T) {
     assert_eq!(info.class, DeviceClass::Projector);
     assert_eq!(info.model, "hotcell CiA 401 I/O node");
     let mut sim = r.cell.projector("proj").unwrap();
+    let before = r.emu.stats();
     p.set_intensity(0.25).unwrap();
     p.set_enabled(true).unwrap();
     r.wire.settle();
+    // PDOs are unconfirmed: over vcan they reach the node through the
+    // bridge's socket a moment later.
+    assert!(arrives(|| r.emu.stats().rpdos == before.rpdos + 2));
     assert!(sim.is_enabled().unwrap());
     assert!((sim.intensity().unwrap() - 0.25).abs() < 1e-4);
     assert_eq!(r.emu.analogue_output(1), 8192);
+    assert!(p.is_enabled().unwrap());
     p.set_enabled(false).unwrap();
     r.wire.settle();
+    assert!(arrives(|| r.emu.stats().rpdos == before.rpdos + 3));
     assert!(!sim.is_enabled().unwrap());
+    // The intensity stayed as it was.
+    assert!((sim.intensity().unwrap() - 0.25).abs() < 1e-4);
     assert_eq!(p.health(), Health::Ok);
+    // Switching and intensity went by RPDO, not SDO (mapped at start-up).
+    let after = r.emu.stats();
+    assert_eq!(after.rpdos, before.rpdos + 3);
+    assert_eq!(after.sdo_requests, before.sdo_requests);
+}
+
+/// Whether `done` holds within [`VCAN_WAIT`] (wall time; checked every
+/// millisecond): for what crosses a wire asynchronously with no answer to
+/// wait for (a PDO through the vcan bridge). Immediate on the lockstep
+/// virtual bus.
+pub fn arrives(mut done: impl FnMut() -> bool) -> bool {
+    let deadline = std::time::Instant::now() + VCAN_WAIT;
+    loop {
+        if done() {
+            return true;
+        }
+        if std::time::Instant::now() >= deadline {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
 }
 
 /// The projector through the switching conformance check.
@@ -804,4 +847,168 @@ pub fn projector_reports_disconnect<T: Transport>(t: &T) {
         PROJECTOR_CYCLE,
     ));
     assert_eq!(p.health(), Health::Disconnected);
+}
+
+// ----- three arm drives on one network --------------------------------------
+
+/// The three drives' node ids.
+pub const TRIO: [u8; 3] = [11, 12, 13];
+
+/// Three emulated arm drives (joints `j0`…`j2`) on one virtual bus, reached
+/// through one CAN network over a transport.
+pub struct TrioRig<B> {
+    /// The simulated cell.
+    pub cell: SimCell,
+    /// The emulated drives (the first steps the cell).
+    pub emus: Vec<Cia402Emulator<SimServo>>,
+    /// The driver's network.
+    pub net: CanNetwork<B>,
+    /// Between the network and the drives' virtual bus.
+    pub wire: Wire,
+}
+
+impl<B: CanBus> Harness for TrioRig<B> {
+    fn advance(&mut self, dt: Duration) {
+        for e in &mut self.emus {
+            e.advance(dt);
+        }
+        self.wire.settle();
+        // The tick's bus cycle.
+        let _ = self.net.cycle();
+    }
+    fn disconnect(&mut self) {
+        if self.wire.unplug() {
+            self.emus[0].disconnect();
+        }
+    }
+    fn now(&self) -> Timestamp {
+        self.cell.now()
+    }
+}
+
+/// A CiA 402 driver on a network over bus `B`.
+pub type DriveOn<B> = Cia402Servo<NodePort<B>, ManualClock>;
+
+/// The three drives and their drivers on a network over `t`.
+pub fn trio_rig<T: Transport>(t: &T) -> (Vec<DriveOn<T::Bus>>, TrioRig<T::Bus>) {
+    let cell = arm_cell(|i| 0.1 * (i as f64 + 1.0));
+    let bus = VirtualBus::new(cell.clock(), VirtualBusConfig::default());
+    let node = |i: usize| NodeId::try_new(TRIO[i]).unwrap();
+    let emus = (0..TRIO.len())
+        .map(|i| {
+            let stepper = cell.clone();
+            let first = i == 0;
+            Cia402Emulator::new(
+                &bus,
+                cell.servo(&format!("j{i}")).unwrap(),
+                move |dt| {
+                    if first {
+                        stepper.step(dt);
+                    }
+                },
+                servo_emu_config(node(i)),
+            )
+        })
+        .collect();
+    let (master, wire) = t.connect(&bus, &cell.clock());
+    let net = CanNetwork::new(master, cell.clock(), NetworkConfig::default());
+    let drives = (0..TRIO.len())
+        .map(|i| {
+            let cfg = servo_config(&format!("j{i}"), node(i), t);
+            Cia402Servo::open_on_network(&net, cfg, cell.clock()).unwrap()
+        })
+        .collect();
+    (
+        drives,
+        TrioRig {
+            cell,
+            emus,
+            net,
+            wire,
+        },
+    )
+}
+
+/// An EMCY from the middle drive faults it (with its code) and
+/// quick-stops the other two at the network's next cycle; they stay
+/// stopped until acknowledged. One SYNC per tick throughout.
+pub fn emcy_quick_stops_the_others<T: Transport>(t: &T) {
+    use hotcell_can::cia402::State;
+    use hotcell_drivers::canopen::network::EmergencyCause;
+    use hotcell_hal::servo::{Servo, ServoVelocity};
+    use hotcell_hal::{Error, ErrorKind, FaultCode};
+    use hotcell_sim::{FaultKind, FaultSpec};
+
+    let (mut drives, mut h) = trio_rig(t);
+    for d in &mut drives {
+        d.enable().unwrap();
+        d.command_velocity(0.5).unwrap();
+    }
+    let before = h.net.stats();
+    for _ in 0..100 {
+        h.advance(CYCLE);
+        for d in &mut drives {
+            d.state().unwrap();
+        }
+    }
+    let s = h.net.stats();
+    assert_eq!(
+        (s.syncs - before.syncs, s.cycles - before.cycles),
+        (100, 100)
+    );
+    assert_eq!(s.incomplete_cycles, before.incomplete_cycles);
+    for d in &mut drives {
+        assert!((d.state().unwrap().velocity - 0.5).abs() < 1e-3);
+    }
+    let at = h.cell.now().as_secs_f64();
+    h.cell
+        .inject(
+            "j1",
+            FaultSpec {
+                kind: FaultKind::DeviceFault { code: 0x2310 },
+                at,
+                duration: Some(0.1),
+            },
+        )
+        .unwrap();
+    h.advance(CYCLE);
+    assert_eq!(h.emus[1].stats().emcys, 1);
+    let want = ErrorKind::DeviceFault(FaultCode(0x2310));
+    assert_eq!(drives[1].state().unwrap_err().kind(), want);
+    for i in [0, 2] {
+        drives[i].state().unwrap();
+        let e = drives[i].emergency().expect("emergency latched");
+        assert_eq!(e.node.get(), TRIO[1]);
+        assert_eq!(
+            e.cause,
+            EmergencyCause::Emcy {
+                code: 0x2310,
+                register: 0x01
+            }
+        );
+    }
+    // The quick stops go out with the next cycle's RPDOs.
+    h.advance(CYCLE);
+    for i in [0, 2] {
+        assert!(
+            matches!(
+                h.emus[i].state(),
+                State::QuickStopActive | State::SwitchOnDisabled
+            ),
+            "{:?}",
+            h.emus[i].state()
+        );
+    }
+    for _ in 0..300 {
+        h.advance(CYCLE);
+        for d in &mut drives {
+            let _ = d.state();
+        }
+    }
+    for i in [0, 2] {
+        assert!(drives[i].state().unwrap().velocity.abs() < 1e-6);
+        assert_eq!(h.emus[i].state(), State::SwitchOnDisabled);
+        assert_eq!(drives[i].enable().unwrap_err().kind(), want);
+    }
+    assert_eq!(h.net.emergencies().len(), 1);
 }

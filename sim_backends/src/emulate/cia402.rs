@@ -37,16 +37,19 @@
 //! - NMT: the node boots into pre-operational (sending its boot-up
 //!   message); PDOs are exchanged only when operational.
 //! - RPDOs with a synchronous transmission type (0 ..= 240) take effect at
-//!   the next SYNC, others at once. At SYNC the node applies them, runs its
-//!   power state machine ([`hotcell_can::cia402::transition`]) and its
-//!   mode, then sends its synchronous TPDOs with the plant's state.
+//!   the next SYNC, others at once. At every SYNC the node applies them,
+//!   runs its power state machine ([`hotcell_can::cia402::transition`]) and
+//!   its mode — the set-point in force is applied at the SYNC whether or
+//!   not it changed (cyclic synchronous semantics) — then sends its
+//!   synchronous TPDOs with the plant's state.
 //! - Modes: profile position (1: a rising new-set-point bit 4 commands
 //!   607A, acknowledged in statusword bit 12), cyclic synchronous position
-//!   (8: 607A at every change), profile and cyclic synchronous velocity
-//!   (3, 9: 60FF), cyclic synchronous torque (10: 6071, per mille of the
-//!   rated torque). The plant's own profile limits speed and acceleration.
-//!   On entering operation enabled, and on a mode change, the drive holds
-//!   position until a new set-point arrives.
+//!   (8: 607A at every SYNC), profile and cyclic synchronous velocity
+//!   (3, 9: 60FF at every SYNC), cyclic synchronous torque (10: 6071, per
+//!   mille of the rated torque, at every SYNC). The plant's own profile
+//!   limits speed and acceleration. On entering operation enabled, and on
+//!   a mode change, the drive holds position until the next SYNC applies
+//!   the mode's set-point.
 //! - Quick stop (option code 2): decelerate, then switch on disabled.
 //! - A plant fault latches the fault state and sends EMCY with the fault's
 //!   code (low 16 bits) and error register bit 0 (generic error); fault
@@ -166,8 +169,6 @@ struct Node<S> {
     /// RPDO payloads waiting for the next SYNC.
     pending: Vec<(usize, Vec<u8>)>,
     transfer: Transfer,
-    /// The set-point last applied to the plant, to act on changes only.
-    applied: Option<(i8, i64)>,
     setpoint_ack: bool,
     silent: bool,
     heartbeat: HeartbeatSchedule,
@@ -230,7 +231,6 @@ where
             prev_cw: 0,
             pending: Vec::new(),
             transfer: Transfer::Idle,
-            applied: None,
             setpoint_ack: false,
             silent: false,
             heartbeat: HeartbeatSchedule::new(),
@@ -354,12 +354,12 @@ where
         }
     }
 
-    /// Holds position until a new set-point arrives: on entering operation
-    /// enabled and on a mode change, the motor is commanded to stay where it
-    /// is (it does not keep executing the old mode's command), and the new
-    /// mode's current target only takes effect when it changes.
+    /// Holds position until the next SYNC: on entering operation enabled
+    /// and on a mode change, the motor is commanded to stay where it is (it
+    /// does not keep executing the old mode's command); the mode's
+    /// set-point takes over at the next SYNC (profile position: at the
+    /// next new-set-point edge).
     fn hold(&mut self) {
-        self.applied = Some((self.int(p402::MODES_OF_OPERATION, 0) as i8, self.target()));
         if self.state == State::OperationEnabled
             && let Ok(s) = self.servo.state()
         {
@@ -424,10 +424,6 @@ where
             self.setpoint_ack = cw & p402::CW_NEW_SETPOINT != 0;
             return;
         }
-        if self.applied == Some((mode, target)) {
-            return;
-        }
-        self.applied = Some((mode, target));
         let _ = match mode {
             8 => self
                 .servo
@@ -646,13 +642,12 @@ where
 
     fn sync(&mut self, out: &mut Vec<CanFrame>) {
         self.stats.syncs += 1;
-        let mut touched_cw = false;
         for (k, data) in core::mem::take(&mut self.pending) {
-            touched_cw |= self.apply_rpdo(k, &data);
+            self.apply_rpdo(k, &data);
         }
-        if touched_cw {
-            self.control();
-        }
+        // Cyclic synchronous semantics: the set-points in force (received
+        // before this SYNC) are applied at the SYNC, every SYNC.
+        self.control();
         if let Some(e) = self.refresh()
             && let Some(f) = self.emcy_frame(&e)
         {

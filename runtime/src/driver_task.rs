@@ -1,0 +1,358 @@
+//! Driver tasks: each device's driver runs on its own thread, and the
+//! fixed-rate loop talks to it through queues, never calling the device
+//! itself.
+//!
+//! The loop *submits* a job (read the device, apply a command) for its
+//! cycle and *waits* for the reply until a deadline it chooses (a fraction
+//! of its period), so a slow device costs the loop that wait, never more.
+//! A driver that has not answered is *busy*: it gets no new jobs (they
+//! would queue up behind a hung one) until it answers, and the loop reports
+//! it late once it owes a reply for more cycles than its deadline
+//! ([`DriverTask::late_since`]). A driver whose thread ended — a job
+//! panicked (the panic is caught on the driver's thread, and its message
+//! kept), or it was told to stop — is *dead* ([`DriverTask::dead`]). The
+//! loop's thread never panics because a driver did.
+
+use std::panic::{AssertUnwindSafe, catch_unwind};
+use std::sync::mpsc::{self, Receiver, RecvTimeoutError, Sender, TryRecvError};
+use std::sync::{Arc, Mutex, PoisonError};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+/// A job for a driver: runs on the driver's thread with its device.
+pub type Job<D, R> = Box<dyn FnOnce(&mut D) -> R + Send>;
+
+/// What [`DriverTask::wait`] saw.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Poll<R> {
+    /// The reply to the outstanding job.
+    Ready(R),
+    /// No job is outstanding.
+    Idle,
+    /// The deadline passed first: the driver is still busy.
+    Pending,
+    /// The driver's thread has ended.
+    Dead,
+}
+
+enum Message<D, R> {
+    Job(u64, Job<D, R>),
+    Stop,
+}
+
+/// One device's driver on its own thread.
+pub struct DriverTask<D, R> {
+    name: String,
+    jobs: Sender<Message<D, R>>,
+    replies: Receiver<(u64, R)>,
+    next_seq: u64,
+    /// The outstanding job: its sequence number and the cycle it was
+    /// submitted in.
+    owed: Option<(u64, u64)>,
+    /// The outstanding job was submitted by the last `submit` and not
+    /// waited for yet.
+    fresh: bool,
+    dead: Option<String>,
+    panicked: Arc<Mutex<Option<String>>>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl<D, R> core::fmt::Debug for DriverTask<D, R> {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.debug_struct("DriverTask")
+            .field("name", &self.name)
+            .field("owed", &self.owed)
+            .field("dead", &self.dead)
+            .finish_non_exhaustive()
+    }
+}
+
+fn panic_text(p: &(dyn core::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| (*s).to_owned())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic".to_owned())
+}
+
+impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
+    /// Starts the driver of `device` on a thread named `driver:<name>`.
+    ///
+    /// # Errors
+    /// The thread could not be started.
+    pub fn spawn(name: &str, mut device: D) -> std::io::Result<Self> {
+        let (jobs, job_rx) = mpsc::channel::<Message<D, R>>();
+        let (reply_tx, replies) = mpsc::channel();
+        let panicked = Arc::new(Mutex::new(None));
+        let slot = Arc::clone(&panicked);
+        let thread = std::thread::Builder::new()
+            .name(format!("driver:{name}"))
+            .spawn(move || {
+                while let Ok(Message::Job(seq, job)) = job_rx.recv() {
+                    match catch_unwind(AssertUnwindSafe(|| job(&mut device))) {
+                        Ok(r) => {
+                            if reply_tx.send((seq, r)).is_err() {
+                                return;
+                            }
+                        }
+                        Err(p) => {
+                            *slot.lock().unwrap_or_else(PoisonError::into_inner) =
+                                Some(panic_text(p.as_ref()));
+                            return;
+                        }
+                    }
+                }
+            })?;
+        Ok(Self {
+            name: name.to_owned(),
+            jobs,
+            replies,
+            next_seq: 0,
+            owed: None,
+            fresh: false,
+            dead: None,
+            panicked,
+            thread: Some(thread),
+        })
+    }
+
+    /// The device's name.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Submits `job` for `cycle`, unless the driver still owes the reply
+    /// to an earlier job or is dead. Returns whether it was submitted.
+    pub fn submit(&mut self, cycle: u64, job: impl FnOnce(&mut D) -> R + Send + 'static) -> bool {
+        self.check();
+        if self.dead.is_some() || self.owed.is_some() {
+            return false;
+        }
+        self.next_seq += 1;
+        if self
+            .jobs
+            .send(Message::Job(self.next_seq, Box::new(job)))
+            .is_err()
+        {
+            self.mark_dead();
+            return false;
+        }
+        self.owed = Some((self.next_seq, cycle));
+        self.fresh = true;
+        true
+    }
+
+    /// Waits until `deadline` for the reply to the job just submitted.
+    /// A job owed from before (the driver was busy, and the last submit
+    /// refused) is not waited for: only a reply already there is taken.
+    pub fn wait(&mut self, deadline: Instant) -> Poll<R> {
+        let fresh = core::mem::take(&mut self.fresh);
+        if self.dead.is_some() {
+            return Poll::Dead;
+        }
+        let Some((seq, _)) = self.owed else {
+            return Poll::Idle;
+        };
+        if !fresh {
+            self.check();
+            return if self.dead.is_some() {
+                Poll::Dead
+            } else if self.owed.is_some() {
+                Poll::Pending
+            } else {
+                Poll::Idle
+            };
+        }
+        loop {
+            let left = deadline.saturating_duration_since(Instant::now());
+            match self.replies.recv_timeout(left) {
+                Ok((s, r)) if s == seq => {
+                    self.owed = None;
+                    return Poll::Ready(r);
+                }
+                // A reply to a job given up on: dropped.
+                Ok(_) => {}
+                Err(RecvTimeoutError::Timeout) => return Poll::Pending,
+                Err(RecvTimeoutError::Disconnected) => {
+                    self.mark_dead();
+                    return Poll::Dead;
+                }
+            }
+        }
+    }
+
+    /// Waits until `deadline` for the reply to the job the driver owes,
+    /// however old (the last chance before the caller reports it late);
+    /// whether it answered (or owed nothing).
+    pub fn wait_owed(&mut self, deadline: Instant) -> bool {
+        self.fresh = self.owed.is_some();
+        !matches!(self.wait(deadline), Poll::Pending | Poll::Dead)
+    }
+
+    /// Takes in a reply that arrived since (a busy driver answering
+    /// late: the reply is dropped, the driver is free again) and notices a
+    /// driver thread that ended. Never blocks.
+    pub fn check(&mut self) {
+        if self.dead.is_some() {
+            return;
+        }
+        loop {
+            match self.replies.try_recv() {
+                Ok((s, _)) => {
+                    if self.owed.is_some_and(|(seq, _)| seq == s) {
+                        self.owed = None;
+                    }
+                }
+                Err(TryRecvError::Empty) => break,
+                Err(TryRecvError::Disconnected) => {
+                    self.mark_dead();
+                    break;
+                }
+            }
+        }
+        if self.owed.is_none() && self.thread.as_ref().is_some_and(JoinHandle::is_finished) {
+            self.mark_dead();
+        }
+    }
+
+    /// The cycle of the job the driver still owes a reply for.
+    #[must_use]
+    pub fn late_since(&self) -> Option<u64> {
+        self.owed.map(|(_, cycle)| cycle)
+    }
+
+    /// Why the driver's thread ended, once it has.
+    #[must_use]
+    pub fn dead(&self) -> Option<&str> {
+        self.dead.as_deref()
+    }
+
+    fn mark_dead(&mut self) {
+        if self.dead.is_some() {
+            return;
+        }
+        let why = self
+            .panicked
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take()
+            .map_or_else(
+                || "its thread ended".to_owned(),
+                |p| format!("its thread panicked: {p}"),
+            );
+        self.dead = Some(why);
+        self.owed = None;
+    }
+
+    /// Tells the driver to stop after its current job (its thread ends;
+    /// the task is then dead).
+    pub fn stop(&mut self) {
+        let _ = self.jobs.send(Message::Stop);
+    }
+}
+
+impl<D, R> Drop for DriverTask<D, R> {
+    fn drop(&mut self) {
+        let _ = self.jobs.send(Message::Stop);
+        // A hung driver is not waited for: its thread is left to the
+        // process's exit.
+        if let Some(t) = self.thread.take()
+            && t.is_finished()
+        {
+            let _ = t.join();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use core::time::Duration;
+    use std::sync::atomic::{AtomicBool, Ordering};
+
+    fn soon() -> Instant {
+        Instant::now() + Duration::from_secs(10)
+    }
+
+    #[test]
+    fn jobs_run_on_the_drivers_thread_with_its_device_in_order() {
+        let mut t = DriverTask::<Vec<u32>, usize>::spawn("dev", Vec::new()).unwrap();
+        assert_eq!(t.wait(soon()), Poll::Idle);
+        for i in 0..5 {
+            assert!(t.submit(i.into(), move |d: &mut Vec<u32>| {
+                d.push(i);
+                d.len()
+            }));
+            assert_eq!(t.wait(soon()), Poll::Ready(usize::try_from(i).unwrap() + 1));
+        }
+        let name = std::thread::current().name().map(str::to_owned);
+        assert!(t.submit(5, move |_| {
+            usize::from(std::thread::current().name().map(str::to_owned) != name)
+        }));
+        assert_eq!(t.wait(soon()), Poll::Ready(1), "another thread");
+        assert_eq!(t.name(), "dev");
+        assert!(t.dead().is_none());
+    }
+
+    #[test]
+    fn a_panicking_job_kills_the_driver_not_the_caller() {
+        let mut t = DriverTask::<(), u8>::spawn("arm", ()).unwrap();
+        assert!(t.submit(3, |()| -> u8 { panic!("encoder lost") }));
+        assert_eq!(t.wait(soon()), Poll::Dead);
+        let why = t.dead().unwrap();
+        assert!(
+            why.contains("panicked") && why.contains("encoder lost"),
+            "{why}"
+        );
+        assert!(!t.submit(4, |()| 1), "a dead driver takes no jobs");
+        assert_eq!(t.wait(soon()), Poll::Dead);
+    }
+
+    #[test]
+    fn a_stopped_driver_is_dead() {
+        let mut t = DriverTask::<(), u8>::spawn("ft", ()).unwrap();
+        t.stop();
+        let start = Instant::now();
+        while t.dead().is_none() {
+            assert!(start.elapsed() < Duration::from_secs(10), "never ended");
+            t.check();
+            std::thread::yield_now();
+        }
+        assert_eq!(t.dead(), Some("its thread ended"));
+    }
+
+    #[test]
+    fn a_hung_driver_stays_busy_and_takes_no_more_jobs_until_it_answers() {
+        let release = Arc::new(AtomicBool::new(false));
+        let r = Arc::clone(&release);
+        let mut t = DriverTask::<(), u8>::spawn("wheel", ()).unwrap();
+        assert!(t.submit(7, move |()| {
+            while !r.load(Ordering::SeqCst) {
+                std::thread::park_timeout(Duration::from_millis(1));
+            }
+            1
+        }));
+        // An already-passed deadline: no waiting.
+        assert_eq!(t.wait(Instant::now()), Poll::Pending);
+        assert_eq!(t.late_since(), Some(7));
+        assert!(!t.submit(8, |()| 2), "busy");
+        assert_eq!(t.late_since(), Some(7));
+        assert_eq!(
+            t.wait(soon()),
+            Poll::Pending,
+            "an old job is not waited for"
+        );
+        assert!(!t.wait_owed(Instant::now()), "still owed");
+        let start = Instant::now();
+        release.store(true, Ordering::SeqCst);
+        while t.late_since().is_some() {
+            assert!(start.elapsed() < Duration::from_secs(10), "never answered");
+            t.check();
+            std::thread::yield_now();
+        }
+        assert_eq!(t.wait(soon()), Poll::Idle, "the late reply was dropped");
+        assert!(t.wait_owed(soon()), "nothing owed");
+        assert!(t.submit(9, |()| 3));
+        assert_eq!(t.wait(soon()), Poll::Ready(3));
+    }
+}
