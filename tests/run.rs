@@ -38,6 +38,17 @@ impl Drop for Reap {
     }
 }
 
+/// The daemon tests one at a time: each runs a daemon with a thread per
+/// driver at a fixed rate, and several at once on a 2-core machine starve
+/// each other's loops into false late-driver and stale-data trips.
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
     let start = Instant::now();
     loop {
@@ -63,6 +74,7 @@ fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
 
 #[test]
 fn killing_the_controller_puts_the_cell_in_its_safe_state_within_two_cycles() {
+    let _serial = serial();
     let cell = format!("sim-cell-run-{}", std::process::id());
     let mut daemon = Command::new(env!("CARGO_BIN_EXE_hotcell"))
         .args([
@@ -350,6 +362,7 @@ fn target_dir() -> std::path::PathBuf {
 /// `hotcell status` reports it.
 #[test]
 fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
+    let _serial = serial();
     let cases = [
         ("arm", FAULT_DISCONNECT, SafeReason::DriverDead),
         ("cobot-handle-ft", FAULT_TIMEOUT, SafeReason::StaleData),
@@ -495,6 +508,7 @@ fn python_with_iceoryx2() -> std::path::PathBuf {
 /// sample.
 #[test]
 fn python_subscriber_reads_the_daemons_force_samples() {
+    let _serial = serial();
     let py = python_with_iceoryx2();
     let cell = format!("sim-cell-py-{}", std::process::id());
     let path = target_dir().join("python.mcap");
@@ -611,6 +625,7 @@ fn displacement(line: &str) -> Vector3<f64> {
 /// in process on the same seed.
 #[test]
 fn the_cobot_controller_runs_out_of_process_and_the_push_moves_the_platform() {
+    let _serial = serial();
     // In process: the demo's rig, the same script.
     let config =
         hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
@@ -818,6 +833,7 @@ impl<S: hotcell_hal::force::ForceSensor> ForceSensorBias for ClientTared<S> {
 /// deadline, which puts it in its safe state.
 #[test]
 fn in_lockstep_the_out_of_process_cobot_controller_matches_the_in_process_run_exactly() {
+    let _serial = serial();
     use hotcell_hal::cylinder::PowerCylinder as _;
     use hotcell_hal::wheel::SteeredWheel as _;
     let config =
@@ -950,6 +966,7 @@ fn estop_cli(cell: &str, reset: bool) -> String {
 /// reset the controller has to re-arm it with the new epoch.
 #[test]
 fn console_and_input_e_stops_put_the_cell_in_its_safe_state_within_two_cycles() {
+    let _serial = serial();
     let cell = format!("sim-cell-estop-{}", std::process::id());
     let path = target_dir().join(format!("estop-{}.mcap", std::process::id()));
     let path_s = path.to_str().unwrap();
@@ -1121,6 +1138,7 @@ use hotcell_runtime::ipc::{CONTROL_DRIVER_HANG, CONTROL_DRIVER_KILL, WheelStates
 /// the daemon runs on and stops cleanly (nothing panics to the top level).
 #[test]
 fn killing_or_hanging_a_driver_task_ends_in_the_safe_state_within_two_cycles() {
+    let _serial = serial();
     // (device, sabotage, reason, driver deadline): a dead driver is seen
     // at once, whatever the deadline; a hung one after the deadline.
     let cases = [
@@ -1254,6 +1272,7 @@ fn killing_or_hanging_a_driver_task_ends_in_the_safe_state_within_two_cycles() {
 /// error, not a tick.
 #[test]
 fn a_device_clocked_loop_follows_the_sim_force_stream_draining_to_the_newest() {
+    let _serial = serial();
     use hotcell_hal::force::ForceSensor as _;
     use hotcell_runtime::periodic::DeviceClocked;
     let config =

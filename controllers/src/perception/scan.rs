@@ -27,7 +27,7 @@
 //!    explains worse (fewer inliers, larger normalised RMS).
 //! 4. **Found.** The target is in view when the fit keeps at least
 //!    [`InspectionConfig::min_inliers`] points, its normalised RMS is at
-//!    most [`InspectionConfig::max_normalized_rms`] and its radius lies in
+//!    most [`InspectionConfig::max_normalized_rms`] (1.2) and its radius lies in
 //!    [`InspectionConfig::radius_range`]. Nothing of the pipe's pose is
 //!    used: only the search region and the expected radius range.
 //! 5. **Modelled.** The unit is re-centred on the fitted pipe: the
@@ -249,7 +249,7 @@ impl Default for InspectionConfig {
             overlap: 0.3,
             ambiguity_margin: 0.9,
             min_inliers: 40,
-            max_normalized_rms: 1.5,
+            max_normalized_rms: 1.2,
             max_views: 400,
             settle_tolerance: 2e-3,
             settle_timeout: Duration::from_secs(5),
