@@ -5,7 +5,7 @@
 //! straight line from the arm's start pose to the cut's start.
 //!
 //! The obstacle points come from perception: the structured-light
-//! measurement of the pipe (`hotcell::measure::measure_pipe`, the sensor
+//! measurement of the pipe (`hotcell::measure::aim_and_measure_pipe`, the sensor
 //! aimed at the nominal pipe) supplies the fitted cylinder and its range
 //! points; the range map is completed by ray casting the simulator's scene
 //! through the same camera at its measured pose (an idealised range
@@ -76,7 +76,7 @@ struct Perceived {
 fn perceive(config: &CellConfig) -> Perceived {
     let handle = build_sim(config).unwrap();
     let sim = handle.sim();
-    let r = hotcell::measure::measure_pipe(config, &handle, None).unwrap();
+    let r = hotcell::measure::aim_and_measure_pipe(config, &handle, None).unwrap();
     let k = r.intrinsics;
     let world_from_cam = sim.optical_pose(&r.camera).unwrap();
     let projector = sim.optical_pose(&r.projector).unwrap().translation.vector;
