@@ -6,10 +6,15 @@
 //! self-test) can fetch device handles by name (`cell.sim().pan_tilt(name)`)
 //! without knowing the config.
 //!
-//! Today every backend is the simulator; when real backends arrive, a cell
-//! mixing real and simulated devices gets its own assembly next to
-//! [`build_sim`], and the inventory's [`BackendKind`] tells callers which
-//! is which.
+//! [`build_sim`] refuses a config with real backends. Such a cell (real
+//! devices only, or mixed with simulated ones) is assembled by
+//! [`real::open`]: every device opened with its driver and the config's
+//! parameters, the CAN devices of one bus on one shared network, the
+//! `sim` devices from the simulator, each handed out by name as its
+//! class' device enum ([`real::PanTiltDevice`], …) implementing the HAL
+//! traits; a device that did not open is handed out as its typed
+//! [`real::OpenError`]. The inventory's [`BackendKind`] tells callers
+//! which device is which.
 //!
 //! ```
 //! let config = hotcell::config::parse(r#"
@@ -228,7 +233,26 @@ impl SimCellHandle {
             DeviceClass::ForceSensor => s.force_sensor(name)?.health(),
             DeviceClass::SteeredWheel => s.wheel(name)?.health(),
             DeviceClass::PowerCylinder => s.cylinder(name)?.health(),
-            DeviceClass::OperatorInput => s.operator_input(name)?.health(),
+            DeviceClass::OperatorInput => match s.operator_input(name) {
+                Ok(mut d) => d.health(),
+                Err(e) => {
+                    // Not a plant: a `kind = "cobot"` input, as healthy as
+                    // the cobot it is read through.
+                    if self.inventory.find(name).is_none() {
+                        return Err(e);
+                    }
+                    let mut worst = Health::Ok;
+                    for c in [DeviceClass::SteeredWheel, DeviceClass::PowerCylinder] {
+                        for x in self.inventory.of_class(c) {
+                            match self.health(c, &x.name)? {
+                                Health::Ok => {}
+                                h => worst = h,
+                            }
+                        }
+                    }
+                    worst
+                }
+            },
             _ => {
                 return Err(SimError::NoSuchDevice {
                     class: "device",
@@ -416,8 +440,11 @@ pub fn build_sim(config: &CellConfig) -> Result<SimCellHandle, ConfigError> {
     }
     for o in &config.operator_input {
         let o = o.get_ref();
-        let OperatorInputBackend::Sim(params) = *o.backend.get_ref() else {
-            return Err(real_backend(config, &o.name));
+        let params = match *o.backend.get_ref() {
+            OperatorInputBackend::Sim(params) => params,
+            // Built from the cobot's devices, not a plant of its own.
+            OperatorInputBackend::Cobot(_) => continue,
+            _ => return Err(real_backend(config, &o.name)),
         };
         b = b.operator_input(o.name(), params);
     }
@@ -432,6 +459,8 @@ pub fn build_sim(config: &CellConfig) -> Result<SimCellHandle, ConfigError> {
         monitors,
     })
 }
+
+pub mod real;
 
 #[cfg(test)]
 mod tests;

@@ -30,7 +30,7 @@
 //! | `[operator]` | the simulated operator |
 //! | `[inspection]` | the structured-light scan that finds the work piece: `sensor`, `radius`, `depth`, `pan`, `tilt` ranges, `overlap` |
 //! | `[[fault]]` | faults to inject into simulated devices |
-//! | `[[operator_input]]` | a master input device (the operator's `[v_m; Ω_m]`): `kind = "sim"` (the simulated operator's hand) or `kind = "evdev"` (a SpaceMouse or joystick through Linux evdev) |
+//! | `[[operator_input]]` | a master input device (the operator's `[v_m; Ω_m]`): `kind = "sim"` (the simulated operator's hand), `kind = "evdev"` (a SpaceMouse or joystick through Linux evdev) or `kind = "cobot"` (the `[cobot]` in free mode, its handle's velocity) |
 //!
 //! Every device has a `name` unique in the whole cell (arm joints, cobot
 //! wheels and the cylinder included) and a `backend` table chosen by its
@@ -375,11 +375,11 @@ impl CellConfig {
         }
         for o in &self.operator_input {
             let o = o.get_ref();
-            out.push(decl(
-                &o.name,
-                DeviceClass::OperatorInput,
-                o.backend.get_ref().kind(),
-            ));
+            let backend = match (o.backend.get_ref(), &self.cobot) {
+                (OperatorInputBackend::Cobot(_), Some(c)) => c.get_ref().backend.get_ref().kind(),
+                (b, _) => b.kind(),
+            };
+            out.push(decl(&o.name, DeviceClass::OperatorInput, backend));
         }
         out
     }
@@ -1397,17 +1397,53 @@ pub enum OperatorInputBackend {
     /// `kind = "evdev"`: a SpaceMouse or joystick through Linux evdev
     /// ([`EvdevInputBackend`]).
     Evdev(EvdevInputBackend),
+    /// `kind = "cobot"`: the cell's cobotic hand controller (`[cobot]` and
+    /// its `cobot-handle` force sensor) in free mode, the handle's velocity
+    /// as the master command ([`CobotInputBackend`]).
+    Cobot(CobotInputBackend),
 }
 
 impl OperatorInputBackend {
-    /// Which backend this is.
+    /// Which backend this is. A `cobot` input has no backend of its own
+    /// (it is built from the `[cobot]`'s devices): [`BackendKind::Sim`]
+    /// here, and [`CellConfig::devices`] lists it with the `[cobot]`'s
+    /// backend.
     #[must_use]
     pub const fn kind(&self) -> BackendKind {
         match self {
-            Self::Sim(_) => BackendKind::Sim,
+            Self::Sim(_) | Self::Cobot(_) => BackendKind::Sim,
             Self::Evdev(_) => BackendKind::Evdev,
         }
     }
+}
+
+/// `kind = "cobot"`: the cobotic hand controller in free mode as the
+/// master ([`hotcell_controllers::cobot::master`]: velocity mapping, the
+/// handle's twist over full scale, radial deadband). Every field is
+/// optional; [`OperatorInputConfig::cobot_master_config`] checks them.
+///
+/// ```toml
+/// backend = { kind = "cobot", linear_full_scale = 0.1, angular_full_scale = 0.5,
+///             deadband = 0.05, max_period = 0.02 }
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CobotInputBackend {
+    /// The handle speed that is full deflection, m/s (default 0.1).
+    #[serde(default)]
+    pub linear_full_scale: Option<f64>,
+    /// The handle's angular speed that is full deflection, rad/s
+    /// (default 0.5).
+    #[serde(default)]
+    pub angular_full_scale: Option<f64>,
+    /// Radial deadband, fraction of full deflection in `[0, 1)` (default
+    /// 0.05).
+    #[serde(default)]
+    pub deadband: Option<f64>,
+    /// The longest gap between two reads, s (default 0.02): a longer one
+    /// locks the cobot and latches the input.
+    #[serde(default)]
+    pub max_period: Option<f64>,
 }
 
 /// The axis layout an evdev device starts from.

@@ -2,6 +2,7 @@
 
 pub mod busload;
 pub mod cell;
+pub mod cobot_master;
 pub mod config;
 pub mod demo;
 pub mod ipc_arm;
@@ -10,4 +11,5 @@ pub mod probe;
 pub mod replay;
 pub mod selftest;
 pub mod teleauto;
+pub mod teleauto_ipc;
 pub mod telecollab;

@@ -26,6 +26,30 @@
 //! - `hotcell emulate netft --bind ADDR:PORT` serves an emulated ATI Net
 //!   F/T (RDT over UDP), driven by a simulated force sensor in real time,
 //!   and prints `netft: <address>`.
+//! - `hotcell emulate cia402|cia401 (--socketcan IFACE | --slcan [PORT])
+//!   --node N [--eds FILE] [--heartbeat-ms MS]` puts an emulated CANopen
+//!   node on a bus — the CiA 402 drive (its motor a simulated joint, in
+//!   real time) or the CiA 401 I/O node (switching a simulated projector) —
+//!   its object dictionary from `FILE` (default: the shipped
+//!   `can/eds/hotcell-cia402-drive.eds` / `hotcell-cia401-io.eds`).
+//!   `--socketcan` bridges its virtual bus to the interface and prints
+//!   `socketcan: IFACE, …`; `--slcan` serves an emulated slcan USB-CAN
+//!   adapter with the node behind it, on a new pseudo-terminal (prints
+//!   `pty: <path>`) or on the serial port `PORT`. Runs until SIGINT or
+//!   SIGTERM (exit 0); 2 when the interface or the EDS cannot be opened
+//!   (`can_cli.rs`).
+//! - `hotcell can (--socketcan IFACE | --slcan PORT) [--bitrate B]
+//!   [--sdo-timeout S] SUB` commissions a CANopen bus: `scan [--timeout S]
+//!   [--probe]` (nodes heard by boot-up/heartbeat, or found by SDO, with
+//!   device type and identity), `sdo read NODE INDEX SUB` / `sdo write
+//!   NODE INDEX SUB VALUE` (typed by `--eds FILE` or `--type T`, else hex
+//!   bytes), `nmt start|stop|preop|reset|reset-comm NODE|all`, `pdo show
+//!   NODE [--eds FILE]`, `dump [--count N] [--timeout S] [--eds NODE=FILE]
+//!   [--read-mappings NODE] [--sync S]` (traffic decoded as CANopen, PDOs
+//!   with their mapped values; `--sync` produces SYNC). Exit 0 done; 1
+//!   the device said no (an SDO abort prints `abort 0xCODE: name` on
+//!   stderr), nothing found or no answer in time; 2 bad arguments or an
+//!   interface that cannot be opened.
 //! - `hotcell demo [CONFIG] [--seed N] [--out DIR]` runs the demo phases
 //!   on the simulated cell of `CONFIG` (default `config/sim-cell.toml`) on
 //!   its injected clock, faster than real time and deterministic from the
@@ -44,7 +68,11 @@
 //! - `hotcell run CONFIG [--name CELL] [--heartbeat-deadline N]
 //!   [--rt-priority P] [--lock-memory] [--duration S] [--record FILE.mcap]
 //!   [--sim-control]` runs the cell daemon (`run.rs`; `--record` writes an
-//!   MCAP recording, `--sim-control` accepts test fault injection);
+//!   MCAP recording, `--sim-control` accepts test fault injection). A
+//!   config with real backends is opened with its drivers
+//!   (`hotcell::cell::real`); a device that does not open refuses the start
+//!   (exit 1, the reasons printed), and `--lockstep`/`--sim-control` are
+//!   refused on it (exit 2);
 //!   `hotcell status [CONFIG] [--name CELL]` prints its loop lateness and
 //!   safety state (exit 1 when no daemon answers).
 //! - `hotcell measure [CONFIG] [--sensor NAME] [--json] [--out DIR]` runs
@@ -57,16 +85,21 @@
 //!   `hotcell camera grab DEVICE OUT.png [--format F --width W --height H]`
 //!   writes one frame (exit 1 when the device is missing or fails).
 //!
-//! A config with real backends (`ptu-flir`, `pelco-d`, `netft`, `v4l2`, `file`) checks, and `devices`
-//! lists it with every device not opened (exit 0); only the simulator can
-//! be assembled today, so `selftest` refuses it (exit 2) until `hotcell
-//! run` arrives (issue 8).
+//! A config with real backends (`ptu-flir`, `pelco-d`, `netft`, `v4l2`,
+//! `file`, `canopen`, `evdev`) checks, and `devices` lists it with every
+//! device not opened (exit 0: it opens nothing). `selftest` opens every
+//! device (`hotcell::cell::real`: the drivers with the config's
+//! parameters, one network per CAN bus; `sim` devices of the same config
+//! from the simulator) and runs the self-test in wall time: exit 1 when a
+//! device does not open (its row says which port, address or node, and
+//! why) or fails a step, 2 for a bad config.
 
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 mod camera_cli;
+mod can_cli;
 mod run;
 
 use hotcell::measure;
@@ -108,6 +141,11 @@ enum Command {
     /// Serve an emulated device driven by the simulator in real time.
     #[command(subcommand)]
     Emulate(Emulated),
+    /// CANopen commissioning on a SocketCAN interface or an slcan adapter:
+    /// scan, sdo read|write, nmt, pdo show, dump. Exit 0 ok; 1 the device
+    /// said no (SDO abort), nothing found or timeout; 2 bad arguments or
+    /// the interface could not be opened.
+    Can(can_cli::CanArgs),
     /// V4L2 cameras: list them, or grab one frame to an image file.
     #[command(subcommand)]
     Camera(camera_cli::CameraCommand),
@@ -164,6 +202,13 @@ enum Emulated {
         #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..))]
         address: u8,
     },
+    /// A CANopen CiA 402 drive (its motor a simulated joint) on a SocketCAN
+    /// interface or behind an emulated slcan adapter (a new pty without
+    /// PORT: prints `pty: <path>`). Runs until SIGINT/SIGTERM (exit 0).
+    Cia402(can_cli::EmulateArgs),
+    /// A CANopen CiA 401 I/O node (switching a simulated projector), as
+    /// `cia402`.
+    Cia401(can_cli::EmulateArgs),
     /// An ATI Net F/T (RDT over UDP) on a UDP address.
     Netft {
         /// The address to serve, e.g. 127.0.0.1:49152 (port 0: any free port).
@@ -201,6 +246,9 @@ fn main() -> ExitCode {
             address,
         }) => emulate::pelco_d(port, baud, address),
         Command::Emulate(Emulated::Netft { bind }) => emulate::netft(bind),
+        Command::Emulate(Emulated::Cia402(a)) => can_cli::emulate(can_cli::Emulated::Cia402, &a),
+        Command::Emulate(Emulated::Cia401(a)) => can_cli::emulate(can_cli::Emulated::Cia401, &a),
+        Command::Can(a) => Ok(can_cli::run(&a)),
         Command::Camera(c) => camera_cli::run(c),
         Command::Run(a) => run::run(&a),
         Command::Status(a) => run::status(&a),
@@ -375,12 +423,19 @@ fn devices(path: &Path) -> anyhow::Result<ExitCode> {
 
 // The lead wires the self-test here.
 fn selftest(path: &Path) -> anyhow::Result<ExitCode> {
-    let (config, cell) = match assemble(path) {
+    let config = match config::load(path) {
+        Ok(c) => c,
+        Err(e) => return Ok(report_config_error(&e)),
+    };
+    if config.has_real_backends() {
+        return selftest_real(&config);
+    }
+    let cell = match cell::build_sim(&config) {
         Ok(c) => c,
         Err(e) => return Ok(report_config_error(&e)),
     };
     let started = std::time::Instant::now();
-    let reports = hotcell::selftest::run_sim(&cell);
+    let reports = hotcell::selftest::run_sim_with(&config, &cell);
     let mut out = std::io::stdout().lock();
     writeln!(
         out,
@@ -393,6 +448,43 @@ fn selftest(path: &Path) -> anyhow::Result<ExitCode> {
         out,
         "simulated {:.2} s in {:.2} s wall time",
         cell.sim().now().as_secs_f64(),
+        started.elapsed().as_secs_f64()
+    )?;
+    Ok(if reports.iter().all(|r| r.passed()) {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::FAILURE
+    })
+}
+
+/// `hotcell selftest` on a cell with real backends: opens every device
+/// (`hotcell::cell::real::open`), then runs the self-test in wall time.
+fn selftest_real(config: &CellConfig) -> anyhow::Result<ExitCode> {
+    let started = std::time::Instant::now();
+    let mut cell = match cell::real::open(config) {
+        Ok(c) => c,
+        Err(e) => return Ok(report_config_error(&e)),
+    };
+    let opened = started.elapsed();
+    let reports = hotcell::selftest::run_real(&mut cell);
+    let mut out = std::io::stdout().lock();
+    writeln!(
+        out,
+        "{}: self-test of {} devices ({} real, {} CAN buses, opened in {:.2} s)",
+        config.name(),
+        reports.len(),
+        config
+            .devices()
+            .iter()
+            .filter(|d| d.backend.is_real())
+            .count(),
+        cell.buses().len(),
+        opened.as_secs_f64()
+    )?;
+    write!(out, "{}", hotcell::selftest::render(&reports))?;
+    writeln!(
+        out,
+        "ran {:.2} s wall time",
         started.elapsed().as_secs_f64()
     )?;
     Ok(if reports.iter().all(|r| r.passed()) {

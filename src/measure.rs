@@ -10,7 +10,10 @@
 //!    (`hotcell_controllers::perception::scan`: a spiral of overlapping
 //!    views, at each the depth searched over a ladder of unambiguous
 //!    windows) until it sees a cylinder of plausible radius, re-centres on
-//!    it and measures it. Without `--sensor` (or `[inspection] sensor`),
+//!    it and measures it again (the find verified against the
+//!    re-measurement, otherwise the scan resumes), then measures it from
+//!    more views along its axis and fuses their models with their
+//!    covariances. Without `--sensor` (or `[inspection] sensor`),
 //!    the sensors are tried in turn, the world-mounted ones first. The
 //!    search region and radius range are [`scan_config`]'s (the config's
 //!    `[inspection]`).
@@ -27,6 +30,11 @@
 //! 4. **Chain.** `base_from_cam = base_from_mount · mount_from_pantilt(pan,
 //!    tilt) · pantilt_from_cam` with the unit's *measured* (encoder)
 //!    angles, the config's mounts and head height; the paper's B1toC1.
+//!    The encoders quantise: the reported angles are within half a count
+//!    of the actual ones, σ = resolution/√12 per axis (the sim backend's
+//!    `resolution`), carried through the head's kinematics into the
+//!    measurement's covariance (`SensorGeometry::chain_covariance`). The
+//!    mounts are taken as exact.
 //! 5. **Output.** The pipe's radius, axis point and direction with their
 //!    standard deviations, the views scanned and the simulated time spent;
 //!    `DIR/grid.png` (the frame with every detection marked red and every
@@ -99,6 +107,22 @@ struct Sensor {
     head_height: f64,
     head_from_cam: Isometry3<f64>,
     head_from_projector: Isometry3<f64>,
+    /// The σ of the unit's reported angles, per axis, rad: its encoder's
+    /// quantisation (uniform within ± half a count: count/√12).
+    angle_sigma: PanTiltPair,
+}
+
+impl Sensor {
+    /// The sensor's geometry on its mount at `base_from_mount`.
+    const fn geometry(&self, base_from_mount: Isometry3<f64>) -> SensorGeometry {
+        SensorGeometry {
+            base_from_mount,
+            head_height: self.head_height,
+            head_from_cam: self.head_from_cam,
+            head_from_projector: self.head_from_projector,
+            angle_sigma: self.angle_sigma,
+        }
+    }
 }
 
 /// A sensor aimed at the pipe, with its predicted view.
@@ -151,10 +175,12 @@ fn sensors(config: &CellConfig) -> Vec<Sensor> {
             let c = c.get_ref();
             on_unit(c.mount.get_ref(), unit).map(|p| (c.name.get_ref().clone(), p))
         });
-        let head_height = match pt.backend.get_ref() {
-            PanTiltBackend::Sim(p) => p.head_height,
+        let (head_height, resolution) = match pt.backend.get_ref() {
+            PanTiltBackend::Sim(p) => (p.head_height, p.resolution),
             _ => continue,
         };
+        let sigma = resolution.abs() / 12f64.sqrt();
+        let angle_sigma = PanTiltPair::new(sigma, sigma);
         if let (Some((camera, head_from_cam)), Some((projector, head_from_projector))) = (cam, proj)
         {
             out.push(Sensor {
@@ -166,6 +192,7 @@ fn sensors(config: &CellConfig) -> Vec<Sensor> {
                 head_height,
                 head_from_cam,
                 head_from_projector,
+                angle_sigma,
             });
         }
     }
@@ -454,6 +481,7 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             "configured": configured_json,
             "located_by": located_by.as_str(),
             "views_scanned": views_scanned,
+            "views_fused": m.views,
             "locate_time_s": locate_seconds,
             "grid_image": grid_path.display().to_string(),
             "range_image": range_path.display().to_string(),
@@ -476,10 +504,11 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
         writeln!(o, "frame: {frame_name}")?;
         writeln!(
             o,
-            "located by  {}: {} view(s), {:.3} s simulated",
+            "located by  {}: {} view(s), {:.3} s simulated; model from {} view(s)",
             located_by.as_str(),
             views_scanned,
-            locate_seconds
+            locate_seconds,
+            m.views
         )?;
         writeln!(o, "radius      {:.5} m ± {:.5} m", m.radius, m.radius_sigma)?;
         writeln!(
@@ -712,10 +741,11 @@ fn aim_and_measure(
     proj.set_enabled(false)?;
     let state = pt.state().map_or(state, |s| s);
 
-    // B1toC1 through the kinematic chain, from the measured angles.
-    let base_from_cam = base_from_mount
-        * mount_from_head(sensor.head_height, state.position)
-        * sensor.head_from_cam;
+    // B1toC1 through the kinematic chain, from the measured angles, with
+    // the encoders' quantisation as its uncertainty.
+    let geometry = sensor.geometry(base_from_mount);
+    let base_from_cam = geometry.base_from_cam(state.position);
+    let chain = geometry.chain_covariance(state.position);
     let cam_from_projector = sensor.head_from_cam.inverse() * sensor.head_from_projector;
     let chain_error = {
         let truth = world_from_base.inverse() * sim.optical_pose(&sensor.camera)?;
@@ -727,12 +757,13 @@ fn aim_and_measure(
     pc.correspond.depth_range = plan.depth_range;
     let mut perception = Perception::new(pc);
     let m = perception
-        .measure(
+        .measure_in_chain(
             &frame.as_frame(),
             &k,
             &pattern,
             &cam_from_projector,
             &base_from_cam,
+            &chain,
         )
         .with_context(|| {
             format!(
@@ -847,12 +878,7 @@ pub fn measure_pipe(
     let mut views = 0;
     let mut misses = Vec::new();
     for sensor in candidates {
-        let geometry = SensorGeometry {
-            base_from_mount: base_from_mount(config, cell, &sensor.mount)?,
-            head_height: sensor.head_height,
-            head_from_cam: sensor.head_from_cam,
-            head_from_projector: sensor.head_from_projector,
-        };
+        let geometry = sensor.geometry(base_from_mount(config, cell, &sensor.mount)?);
         let mut pt = sim.pan_tilt(&sensor.unit)?;
         let mut cam = sim.camera(&sensor.camera)?;
         let mut proj = sim.projector(&sensor.projector)?;

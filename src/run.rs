@@ -1,9 +1,10 @@
 //! `hotcell run CONFIG`: the cell daemon, and `hotcell status`: what it
 //! reports.
 //!
-//! The daemon hosts the configured cell (today the simulated cell, stepped
-//! in real time by an absolute-deadline loop at the config's
-//! `physics_step`, 1 kHz for the reference cell), and every cycle:
+//! The daemon hosts the configured cell — the simulated cell, stepped in
+//! real time, or a cell with real backends (`hotcell::cell::real::open`,
+//! below) — in an absolute-deadline loop at the config's `physics_step`
+//! (1 kHz for the reference cell), and every cycle:
 //! publishes every arm's joint states, every force sample and the cobot's
 //! wheel states; reads the controller's heartbeat; runs the safety
 //! supervisor; applies the armed controller's commands through the limit
@@ -24,6 +25,27 @@
 //!
 //! It starts in the safe state, waiting for a controller; SIGTERM/SIGINT
 //! put the cell in its safe state and exit 0.
+//!
+//! The ports take each class' device enum of the real assembly
+//! (`ArmDevice`, `ForceSensorDevice`, `WheelDevice`, `CylinderDevice`,
+//! `ProjectorDevice`): a simulated cell's devices are their `Sim` variants,
+//! a real cell's are moved out of its `RealCell` (a mixed cell's simulated
+//! ones are `Sim` too), so one loop hosts either. On a real cell:
+//! - a device that did not open refuses the start (exit 1, each device and
+//!   why printed): a cell is not armed with a drive or sensor missing;
+//! - `--lockstep` and `--sim-control` are refused (exit 2): they need the
+//!   simulator's clock and fault table;
+//! - the cell clock is the drivers' `MonotonicClock` (a mixed cell's
+//!   simulated part is stepped in wall time); the simulated tool pose is
+//!   not published;
+//! - a `can-buses` thread runs every CAN bus' cycle at its SYNC period and
+//!   reports each network emergency (EMCY, lost heartbeat, reboot) as
+//!   `driver-dead` of the node's device;
+//! - the safe-state and arming phases wait up to 2 × `SDO_TIMEOUT` for the
+//!   drives' state machines, and the default `--driver-deadline` covers one
+//!   SDO exchange (a drive's mode change) plus two cycles.
+//!
+//! On a trip the failing devices' error chains are printed on stderr.
 
 use core::time::Duration;
 use std::io::Write as _;
@@ -31,26 +53,34 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Instant;
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc;
+
 use anyhow::Context as _;
-use hotcell::cell::{self, SimCellHandle};
+use hotcell::cell::real::{
+    self, ArmDevice, CanBusHandle, CylinderDevice, ForceSensorDevice, ProjectorDevice, RealCell,
+    WheelDevice,
+};
+use hotcell::cell::{self, Inventory, SimCellHandle};
 use hotcell::config;
 use hotcell_hal::cylinder::{CylinderLimits, PowerCylinder};
 use hotcell_hal::digital::DigitalInput;
-use hotcell_hal::force::ForceSensor;
+use hotcell_hal::force::{ForceSensor, ForceSensorBias as _};
 use hotcell_hal::limit::Clamped;
-use hotcell_hal::monitor::Monitored;
 use hotcell_hal::projector::Projector;
 use hotcell_hal::servo::{Arm, ArmPosition, ArmVelocity, JointLimits, JointState};
 use hotcell_hal::wheel::{SteeredWheel, SteeringLimits};
-use hotcell_hal::{ErrorKind, ManualClock, Timestamp};
+use hotcell_hal::{Clock as _, ErrorKind, MonotonicClock, Timestamp};
 use hotcell_runtime::driver_task::{DriverTask, Poll};
 use hotcell_runtime::ipc::{
     self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, CONTROL_DRIVER_HANG,
     CONTROL_DRIVER_KILL, CONTROL_ESTOP_PRESS, CONTROL_ESTOP_RELEASE, CONTROL_INJECT_FAULT,
     CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CobotCommandMsg, CycleDoneMsg, ESTOP_ENGAGE,
     ESTOP_RESET, EStopMsg, FAULT_DEVICE, FAULT_DISCONNECT, FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT,
-    ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS, Message, Pub,
-    SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg, SimControlMsg, Sub, WheelStatesMsg,
+    ForceSampleMsg, ForceTareMsg, HeartbeatMsg, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS,
+    Message, Pub, SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg, SimControlMsg, SimToolPoseMsg, Sub,
+    WheelStatesMsg,
 };
 use hotcell_runtime::periodic::{MonotonicLoopClock, Periodic};
 use hotcell_runtime::record::{BackgroundRecorder, Recorder, Topic};
@@ -59,10 +89,7 @@ use hotcell_runtime::stats::LoopStats;
 use hotcell_runtime::supervisor::{
     CycleInput, Fault, Heartbeat, SafeReason, SafetyState, Supervisor, SupervisorConfig, Transition,
 };
-use hotcell_sim::{
-    FaultKind, FaultSpec, OperatorIntent, SimArm, SimCylinder, SimEStopInput, SimForceSensor,
-    SimProjector, SimWheel,
-};
+use hotcell_sim::{FaultKind, FaultSpec, OperatorIntent, SimEStopInput};
 
 /// Exit code for a config that does not load or assemble.
 const BAD_CONFIG: u8 = 2;
@@ -115,9 +142,11 @@ pub(crate) struct RunArgs {
     estop_inputs: Vec<String>,
     /// Cycles a device's driver task may owe its reply before the cell
     /// goes to its safe state (driver-late): a driver that stops answering
-    /// in cycle k trips the cell in cycle k + CYCLES.
-    #[arg(long, default_value_t = 2, value_name = "CYCLES")]
-    driver_deadline: u64,
+    /// in cycle k trips the cell in cycle k + CYCLES. Default: 2 on a
+    /// simulated cell; on a cell with real devices the cycles of one SDO
+    /// exchange (`SDO_TIMEOUT`, a drive's mode change) plus 2.
+    #[arg(long, value_name = "CYCLES")]
+    driver_deadline: Option<u64>,
 }
 
 /// `hotcell estop` arguments.
@@ -164,15 +193,18 @@ enum Reply {
     Cylinder(hotcell_hal::cylinder::CylinderState),
 }
 
-fn fail<E: hotcell_hal::Error>(e: &E) -> (ErrorKind, String) {
-    (e.kind(), e.to_string())
+fn fail<E: hotcell_hal::Error + 'static>(e: &E) -> (ErrorKind, String) {
+    (e.kind(), real::error_chain(e))
 }
 
-type ArmTask = DriverTask<Clamped<SimArm, Vec<JointLimits>>, Outcome>;
-type ForceTask = DriverTask<Monitored<SimForceSensor, ManualClock>, Outcome>;
-type WheelTask = DriverTask<Clamped<SimWheel, SteeringLimits>, Outcome>;
-type CylinderTask = DriverTask<Clamped<SimCylinder, CylinderLimits>, Outcome>;
-type ProjectorTask = DriverTask<SimProjector, Outcome>;
+// The device types are the real assembly's per-class enums
+// (`hotcell::cell::real`): a simulated cell's devices are their `Sim`
+// variants, a real cell's their drivers, so one loop hosts either.
+type ArmTask = DriverTask<Clamped<ArmDevice, Vec<JointLimits>>, Outcome>;
+type ForceTask = DriverTask<ForceSensorDevice, Outcome>;
+type WheelTask = DriverTask<Clamped<WheelDevice, SteeringLimits>, Outcome>;
+type CylinderTask = DriverTask<Clamped<CylinderDevice, CylinderLimits>, Outcome>;
+type ProjectorTask = DriverTask<ProjectorDevice, Outcome>;
 
 struct ArmPort {
     task: ArmTask,
@@ -186,8 +218,13 @@ struct ArmPort {
 struct ForcePort {
     task: ForceTask,
     wrench_pub: Pub<ForceSampleMsg>,
+    /// `<sensor>/tare`: the armed controller's tare requests.
+    tare_sub: Sub<ForceTareMsg>,
+    /// Tares applied (published in every sample).
+    tares: u32,
     name: usize,
     topic: Option<Topic>,
+    tare_topic: Option<Topic>,
 }
 
 struct CobotPort {
@@ -274,6 +311,173 @@ fn sabotage<D: Send + 'static>(t: &mut DriverTask<D, Outcome>, cycle: u64, kill:
     }
 }
 
+/// Where the daemon's devices come from: the simulated cell, or a cell
+/// with real backends (`hotcell::cell::real::open`; its simulated devices
+/// are the `Sim` variants too).
+enum Source<'a> {
+    Sim(&'a SimCellHandle),
+    Real(&'a mut RealCell),
+}
+
+impl Source<'_> {
+    fn arm(&mut self, name: &str) -> anyhow::Result<ArmDevice> {
+        Ok(match self {
+            Self::Sim(c) => ArmDevice::Sim(c.sim().arm(name)?),
+            Self::Real(c) => c.take_arm(name)?,
+        })
+    }
+
+    fn force_sensor(&mut self, name: &str) -> anyhow::Result<ForceSensorDevice> {
+        Ok(match self {
+            Self::Sim(c) => ForceSensorDevice::Sim(c.monitored_force_sensor(name)?),
+            Self::Real(c) => c.take_force_sensor(name)?,
+        })
+    }
+
+    fn wheel(&mut self, name: &str) -> anyhow::Result<WheelDevice> {
+        Ok(match self {
+            Self::Sim(c) => WheelDevice::Sim(c.sim().wheel(name)?),
+            Self::Real(c) => c.take_wheel(name)?,
+        })
+    }
+
+    fn cylinder(&mut self, name: &str) -> anyhow::Result<CylinderDevice> {
+        Ok(match self {
+            Self::Sim(c) => CylinderDevice::Sim(c.sim().cylinder(name)?),
+            Self::Real(c) => c.take_cylinder(name)?,
+        })
+    }
+
+    fn projector(&mut self, name: &str) -> anyhow::Result<ProjectorDevice> {
+        Ok(match self {
+            Self::Sim(c) => ProjectorDevice::Sim(c.sim().projector(name)?),
+            Self::Real(c) => c.take_projector(name)?,
+        })
+    }
+
+    fn buses(&self) -> &[CanBusHandle] {
+        match self {
+            Self::Sim(_) => &[],
+            Self::Real(c) => c.buses(),
+        }
+    }
+}
+
+/// The cell's time. A simulated cell: its injected clock, stepped by the
+/// loop. A real (or mixed) cell: its drivers' monotonic clock, the
+/// simulated part (if any) stepped in wall time by the loop.
+struct Host {
+    sim: Option<SimCellHandle>,
+    real_clock: Option<MonotonicClock>,
+}
+
+impl Host {
+    fn step(&self, dt: Duration) {
+        if let Some(s) = &self.sim {
+            s.sim().step(dt);
+        }
+    }
+
+    fn now_ns(&self) -> u64 {
+        match (&self.real_clock, &self.sim) {
+            (Some(c), _) => c.now().as_nanos(),
+            (None, Some(s)) => s.sim().now().as_nanos(),
+            (None, None) => 0,
+        }
+    }
+}
+
+/// A CAN bus for the bus thread: its handle, the name index of the bus
+/// and that of each node's device.
+type BusSpec = (CanBusHandle, usize, Vec<(u8, usize)>);
+
+/// The longest a CAN bus thread sleeps at once.
+const BUS_SLICE: Duration = Duration::from_millis(1);
+
+/// Runs every CAN bus' cycle (the drives' staged set-points, one SYNC,
+/// their TPDOs) at its SYNC period on a thread of its own (`can-buses`),
+/// so the loop never waits on CAN I/O, and reports each new network
+/// emergency (an EMCY, a lost heartbeat, a reboot) to the loop: the name
+/// index of the node's device (or of the bus, for a node of no device).
+struct BusCycler {
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl BusCycler {
+    fn spawn(buses: Vec<BusSpec>, emergencies: mpsc::Sender<usize>) -> std::io::Result<Self> {
+        let stop = Arc::new(AtomicBool::new(false));
+        let halt = Arc::clone(&stop);
+        let thread = std::thread::Builder::new()
+            .name("can-buses".to_owned())
+            .spawn(move || {
+                let mut due = vec![Instant::now(); buses.len()];
+                let mut seen = vec![0_usize; buses.len()];
+                let mut failing = vec![false; buses.len()];
+                while !halt.load(Ordering::Relaxed) {
+                    for (i, (bus, bus_name, nodes)) in buses.iter().enumerate() {
+                        let now = Instant::now();
+                        if now < due[i] {
+                            continue;
+                        }
+                        // Absolute deadlines; no burst of cycles to catch
+                        // up after a stall.
+                        due[i] = (due[i] + bus.period).max(now);
+                        // A failed cycle reaches the drivers through their
+                        // ports (their next read fails): printed once.
+                        match bus.network.cycle() {
+                            Ok(()) => failing[i] = false,
+                            Err(e) if !failing[i] => {
+                                failing[i] = true;
+                                err(
+                                    &mut std::io::stderr(),
+                                    format_args!(
+                                        "CAN bus {:?}: cycle failed: {}",
+                                        bus.transport,
+                                        real::error_chain(&e)
+                                    ),
+                                );
+                            }
+                            Err(_) => {}
+                        }
+                        let all = bus.network.emergencies();
+                        for e in all.iter().skip(seen[i]) {
+                            let device = nodes
+                                .iter()
+                                .find(|(n, _)| *n == e.node.get())
+                                .map_or(*bus_name, |(_, d)| *d);
+                            err(
+                                &mut std::io::stderr(),
+                                format_args!("CAN bus {:?}: emergency: {e}", bus.transport),
+                            );
+                            let _ = emergencies.send(device);
+                        }
+                        seen[i] = all.len();
+                    }
+                    let now = Instant::now();
+                    let next = due.iter().min().copied().unwrap_or(now + BUS_SLICE);
+                    std::thread::sleep(
+                        next.saturating_duration_since(now)
+                            .clamp(Duration::from_micros(50), BUS_SLICE),
+                    );
+                }
+            })?;
+        Ok(Self {
+            stop,
+            thread: Some(thread),
+        })
+    }
+}
+
+impl Drop for BusCycler {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
 struct Daemon {
     names: Vec<String>,
     arms: Vec<ArmPort>,
@@ -282,6 +486,14 @@ struct Daemon {
     projectors: Vec<(usize, ProjectorTask)>,
     /// How long a phase of the loop waits for its driver tasks' replies.
     reply_wait: Duration,
+    /// How long the safe-state and arming phases wait for them: the
+    /// reply wait on a simulated cell; on a real one the drives'
+    /// state-machine transitions (a few bus cycles, or an SDO exchange).
+    transition_wait: Duration,
+    /// The CAN bus thread and the emergencies it reports (a real cell).
+    buses: Option<(BusCycler, mpsc::Receiver<usize>)>,
+    /// Per device (name index): the text of its last failure.
+    details: Vec<Option<String>>,
     /// Cycles a driver task may owe a reply before it counts as late.
     driver_deadline: u64,
     heartbeat_sub: Sub<HeartbeatMsg>,
@@ -308,6 +520,8 @@ struct Daemon {
     estop_inputs: Vec<(usize, SimEStopInput)>,
     /// `controller/cycle_done`, in lockstep mode.
     cycle_done_sub: Option<Sub<CycleDoneMsg>>,
+    /// `<arm>/sim_tool_pose` per arm (ground truth), with `--sim-control`.
+    tool_poses: Vec<(usize, Pub<SimToolPoseMsg>)>,
 }
 
 /// Queues `msg` on `topic` when recording (never blocks).
@@ -317,8 +531,19 @@ fn rec<T: Message>(r: &mut Option<BackgroundRecorder>, topic: Option<Topic>, at:
     }
 }
 
-fn mark(faults: &mut Vec<FaultMark>, kind: ErrorKind, name: usize) {
+/// Marks a device's failure that requires the safe state, keeping its
+/// text (printed when it trips the cell).
+fn mark(
+    faults: &mut Vec<FaultMark>,
+    details: &mut [Option<String>],
+    kind: ErrorKind,
+    name: usize,
+    text: String,
+) {
     if kind.requires_safe_state() {
+        if let Some(d) = details.get_mut(name) {
+            *d = Some(text);
+        }
         faults.push(if matches!(kind, ErrorKind::Stale | ErrorKind::Timeout) {
             FaultMark::Stale(name)
         } else {
@@ -332,29 +557,45 @@ fn err(out: &mut impl std::io::Write, what: std::fmt::Arguments<'_>) {
 }
 
 impl Daemon {
+    #[allow(clippy::too_many_arguments)]
     fn new(
-        cell: &SimCellHandle,
+        cell: &mut Source<'_>,
+        inv: &Inventory,
         ipc: &Ipc,
         cell_name: &str,
         mut recorder: Option<BackgroundRecorder>,
         args: &RunArgs,
-        reply_wait: Duration,
+        (reply_wait, transition_wait, driver_deadline): (Duration, Duration, u64),
     ) -> anyhow::Result<Self> {
         let (sim_control, estop_inputs, lockstep) =
             (args.sim_control, &args.estop_inputs, args.lockstep);
-        let driver_deadline = args.driver_deadline;
-        let sim = cell.sim();
         let mut topic = |name: &str| recorder.as_mut().map(|r| r.topic(name));
-        let inv = cell.inventory();
         let mut names = Vec::new();
-        let mut name_of = |n: &str| {
-            names.push(n.to_owned());
-            names.len() - 1
+        let mut name_of = |n: &str| match names.iter().position(|m| m == n) {
+            Some(i) => i,
+            None => {
+                names.push(n.to_owned());
+                names.len() - 1
+            }
+        };
+        // The CAN buses cycle from the start (the drives' heartbeats are
+        // watched from their first one).
+        let mut bus_specs = Vec::new();
+        for b in cell.buses() {
+            let bus_name = name_of(&format!("CAN bus {:?}", b.transport));
+            let nodes = b.nodes.iter().map(|(n, d)| (*n, name_of(d))).collect();
+            bus_specs.push((b.clone(), bus_name, nodes));
+        }
+        let buses = if bus_specs.is_empty() {
+            None
+        } else {
+            let (tx, rx) = mpsc::channel();
+            Some((BusCycler::spawn(bus_specs, tx)?, rx))
         };
         let svc = |device: &str, stream: &str| ipc::service_name(cell_name, device, stream);
         let mut arms = Vec::new();
         for e in &inv.arms {
-            let raw = sim.arm(&e.name)?;
+            let raw = cell.arm(&e.name)?;
             let limits = raw.joint_limits();
             let dof = raw.dof();
             let dev = Clamped::arm(raw, &limits)
@@ -371,10 +612,13 @@ impl Daemon {
         let mut forces = Vec::new();
         for e in &inv.force_sensors {
             forces.push(ForcePort {
-                task: DriverTask::spawn(&e.name, cell.monitored_force_sensor(&e.name)?)?,
+                task: DriverTask::spawn(&e.name, cell.force_sensor(&e.name)?)?,
                 wrench_pub: ipc.publisher(&svc(&e.name, "wrench")?)?,
+                tare_sub: ipc.subscriber(&svc(&e.name, "tare")?)?,
+                tares: 0,
                 name: name_of(&e.name),
                 topic: topic(&svc(&e.name, "wrench")?),
+                tare_topic: topic(&svc(&e.name, "tare")?),
             });
         }
         let cobot = if inv.wheels.is_empty() && inv.cylinders.is_empty() {
@@ -382,14 +626,14 @@ impl Daemon {
         } else {
             let mut wheels = Vec::new();
             for e in inv.wheels.iter().take(MAX_WHEELS) {
-                let w = sim.wheel(&e.name)?;
+                let w = cell.wheel(&e.name)?;
                 let l = w.limits();
                 let dev = Clamped::steered_wheel(w, &l)?;
                 wheels.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
             }
             let cylinder = match inv.cylinders.first() {
                 Some(e) => {
-                    let c = sim.cylinder(&e.name)?;
+                    let c = cell.cylinder(&e.name)?;
                     let l = c.limits();
                     let dev = Clamped::power_cylinder(c, &l)?;
                     Some((name_of(&e.name), DriverTask::spawn(&e.name, dev)?))
@@ -406,7 +650,7 @@ impl Daemon {
         };
         let mut projectors = Vec::new();
         for e in &inv.projectors {
-            let dev = sim.projector(&e.name)?;
+            let dev = cell.projector(&e.name)?;
             projectors.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
         }
         let mut inputs = Vec::new();
@@ -414,13 +658,23 @@ impl Daemon {
             inputs.push((name_of(n), SimEStopInput::new(n)));
         }
         let estop_name = svc("daemon", "estop")?;
+        let mut tool_poses = Vec::new();
+        if sim_control {
+            for a in &arms {
+                let service = svc(&names[a.name], "sim_tool_pose")?;
+                tool_poses.push((a.name, ipc.publisher(&service)?));
+            }
+        }
         Ok(Self {
+            details: vec![None; names.len()],
             names,
             arms,
             forces,
             cobot,
             projectors,
             reply_wait,
+            transition_wait,
+            buses,
             driver_deadline: driver_deadline.max(1),
             heartbeat_sub: ipc.subscriber(&svc("controller", "heartbeat")?)?,
             safety_pub: ipc.publisher(&svc("daemon", "safety")?)?,
@@ -444,6 +698,7 @@ impl Daemon {
             } else {
                 None
             },
+            tool_poses,
             rec: recorder,
             now_ns: 0,
         })
@@ -493,20 +748,20 @@ impl Daemon {
                         self.ipc_errors += 1;
                     }
                 }
-                Poll::Ready(Err((kind, _))) => mark(faults, kind, a.name),
+                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, a.name, e),
                 _ => {}
             }
         }
         for f in &mut self.forces {
             match f.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::Wrench(s))) => {
-                    let m = ForceSampleMsg::new(cycle, &s);
+                    let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
                     rec(&mut self.rec, f.topic, self.now_ns, &m);
                     if f.wrench_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
                     }
                 }
-                Poll::Ready(Err((kind, _))) => mark(faults, kind, f.name),
+                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, f.name, e),
                 _ => {}
             }
         }
@@ -521,7 +776,7 @@ impl Daemon {
                         m.stamp_ns = s.stamp.as_nanos();
                         m.count += 1;
                     }
-                    Poll::Ready(Err((kind, _))) => mark(faults, kind, *name),
+                    Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, *name, e),
                     _ => complete = false,
                 }
             }
@@ -531,7 +786,7 @@ impl Daemon {
                         m.cylinder_angle = s.angle;
                         m.cylinder_velocity = s.velocity;
                     }
-                    Poll::Ready(Err((kind, _))) => mark(faults, kind, *name),
+                    Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, *name, e),
                     _ => complete = false,
                 }
             }
@@ -545,6 +800,77 @@ impl Daemon {
             }
         }
         self.driver_faults(cycle, faults);
+        if let Some((_, rx)) = &self.buses {
+            while let Ok(device) = rx.try_recv() {
+                faults.push(FaultMark::Dead(device));
+            }
+        }
+    }
+
+    /// Takes the tare requests (`<sensor>/tare`): a sensor the armed
+    /// controller asked to tare is tared through its driver task, re-read
+    /// and the cycle's sample published again, tared, with its tare count
+    /// one higher; requests from anyone else are refused.
+    fn tares(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
+        let deadline = Instant::now() + self.reply_wait;
+        for f in &mut self.forces {
+            let mut asked = false;
+            loop {
+                match f.tare_sub.next() {
+                    Ok(Some(m)) => {
+                        rec(&mut self.rec, f.tare_topic, self.now_ns, &m);
+                        if armed == Some(m.controller_id) {
+                            asked = true;
+                        } else {
+                            self.refused += 1;
+                        }
+                    }
+                    Ok(None) => break,
+                    Err(_) => {
+                        self.ipc_errors += 1;
+                        break;
+                    }
+                }
+            }
+            if !asked
+                || !f.task.submit(cycle, |d| {
+                    d.tare()
+                        .map_err(|e| fail(&e))
+                        .and_then(|()| d.read().map(Reply::Wrench).map_err(|e| fail(&e)))
+                })
+            {
+                continue;
+            }
+            match f.task.wait(deadline) {
+                Poll::Ready(Ok(Reply::Wrench(s))) => {
+                    f.tares = f.tares.wrapping_add(1);
+                    let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
+                    rec(&mut self.rec, f.topic, self.now_ns, &m);
+                    if f.wrench_pub.publish(m).is_err() {
+                        self.ipc_errors += 1;
+                    }
+                }
+                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, f.name, e),
+                _ => {}
+            }
+        }
+    }
+
+    /// Publishes every arm's ground-truth tool pose (`<arm>/sim_tool_pose`,
+    /// with `--sim-control` only) at this cycle's sensing instant.
+    fn tool_poses(&mut self, cell: &SimCellHandle, cycle: u64) {
+        for (name, p) in &self.tool_poses {
+            let Ok(pose) = cell.sim().arm_tool_pose(&self.names[*name]) else {
+                self.ipc_errors += 1;
+                continue;
+            };
+            let t = pose.translation.vector;
+            let q = pose.rotation.coords;
+            let m = SimToolPoseMsg::new(cycle, self.now_ns, [t.x, t.y, t.z], [q.x, q.y, q.z, q.w]);
+            if p.publish(m).is_err() {
+                self.ipc_errors += 1;
+            }
+        }
     }
 
     /// Marks every dead driver task, and every one late by the deadline.
@@ -651,6 +977,9 @@ impl Daemon {
         if let Some(c) = &self.cobot {
             ok &= c.states_pub.update_connections();
         }
+        for (_, p) in &self.tool_poses {
+            ok &= p.update_connections();
+        }
         if !ok {
             self.ipc_errors += 1;
         }
@@ -660,7 +989,7 @@ impl Daemon {
     /// Every device is asked even when one fails; failures (and drivers
     /// that cannot take the order: dead or hung) are reported.
     fn apply_safe_state(&mut self, cycle: u64) {
-        let deadline = Instant::now() + self.reply_wait;
+        let deadline = Instant::now() + self.transition_wait;
         let mut asked: Vec<(usize, bool)> = Vec::new();
         for a in &mut self.arms {
             let ok = a.task.submit(cycle, |d| {
@@ -726,8 +1055,11 @@ impl Daemon {
     }
 
     /// Powers the arms for the controller: re-enabled holding position.
+    // The arm's error (its backend's, in the limit decorator's) is made
+    // only on failure; not worth boxing.
+    #[allow(clippy::result_large_err)]
     fn arm_drives(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
-        let deadline = Instant::now() + self.reply_wait;
+        let deadline = Instant::now() + self.transition_wait;
         for a in &mut self.arms {
             // A quick-stopped drive is brought back through disable (it
             // is at rest) and enable (holding where it is).
@@ -739,8 +1071,8 @@ impl Daemon {
             });
         }
         for a in &mut self.arms {
-            if let Poll::Ready(Err((kind, _))) = a.task.wait(deadline) {
-                mark(faults, kind, a.name);
+            if let Poll::Ready(Err((kind, e))) = a.task.wait(deadline) {
+                mark(faults, &mut self.details, kind, a.name, e);
             }
         }
     }
@@ -808,23 +1140,23 @@ impl Daemon {
         }
         for i in sent {
             let a = &mut self.arms[i];
-            if let Poll::Ready(Err((kind, _))) = a.task.wait(deadline) {
+            if let Poll::Ready(Err((kind, e))) = a.task.wait(deadline) {
                 self.refused += 1;
-                mark(faults, kind, a.name);
+                mark(faults, &mut self.details, kind, a.name, e);
             }
         }
         if cobot_sent && let Some(c) = &mut self.cobot {
             for (name, w) in &mut c.wheels {
-                if let Poll::Ready(Err((kind, _))) = w.wait(deadline) {
+                if let Poll::Ready(Err((kind, e))) = w.wait(deadline) {
                     self.refused += 1;
-                    mark(faults, kind, *name);
+                    mark(faults, &mut self.details, kind, *name, e);
                 }
             }
             if let Some((name, cyl)) = &mut c.cylinder
-                && let Poll::Ready(Err((kind, _))) = cyl.wait(deadline)
+                && let Poll::Ready(Err((kind, e))) = cyl.wait(deadline)
             {
                 self.refused += 1;
-                mark(faults, kind, *name);
+                mark(faults, &mut self.details, kind, *name, e);
             }
         }
     }
@@ -1041,12 +1373,23 @@ impl Core {
         if transition != Transition::None {
             self.safety = safety_message(&self.sup, self.cycle, d.last_controller);
             rec(&mut d.rec, d.safety_topic, d.now_ns, &self.safety);
+            let mut o = std::io::stderr().lock();
             let _ = writeln!(
-                std::io::stderr(),
+                o,
                 "hotcell run: cycle {}: {}",
                 self.cycle,
                 self.safety.text()
             );
+            if transition == Transition::EnteredSafe {
+                for m in &self.faults {
+                    let (FaultMark::Dead(i) | FaultMark::Stale(i)) = *m else {
+                        continue;
+                    };
+                    if let (Some(name), Some(Some(text))) = (d.names.get(i), d.details.get(i)) {
+                        let _ = writeln!(o, "hotcell run:   `{name}`: {text}");
+                    }
+                }
+            }
         }
         transition
     }
@@ -1115,27 +1458,33 @@ impl Core {
 }
 
 /// The real-time loop: absolute deadlines at the cell's period; the
-/// simulated cell follows real time (every elapsed period, skipped or not).
+/// simulated cell (or a mixed cell's simulated part) follows real time
+/// (every elapsed period, skipped or not).
 fn free_running(
     core: &mut Core,
     d: &mut Daemon,
-    cell: &SimCellHandle,
+    host: &Host,
     period: Duration,
 ) -> anyhow::Result<()> {
     let mut lp = Periodic::new(MonotonicLoopClock, period)?;
     loop {
         let tick = lp.wait();
         core.stats.record(tick.lateness, tick.skipped);
-        cell.sim()
-            .step(period.saturating_mul(u32::try_from(tick.periods()).unwrap_or(u32::MAX)));
+        host.step(period.saturating_mul(u32::try_from(tick.periods()).unwrap_or(u32::MAX)));
         core.begin();
-        d.now_ns = cell.sim().now().as_nanos();
-        d.sim_control(cell, core.cycle);
+        d.now_ns = host.now_ns();
+        if let Some(cell) = &host.sim {
+            d.sim_control(cell, core.cycle);
+        }
         let heartbeat = d.heartbeat();
         d.sense(core.cycle, &mut core.faults);
+        if let Some(cell) = &host.sim {
+            d.tool_poses(cell, core.cycle);
+        }
         let estop = d.estop();
         core.supervise(d, heartbeat, estop.as_deref());
         d.command(core.cycle, core.armed(), &mut core.pending);
+        d.tares(core.cycle, core.armed(), &mut core.pending);
         core.publish(d);
         if core.stopping(d, ipc::termination_requested()) {
             return Ok(());
@@ -1168,6 +1517,7 @@ fn lockstep(
         d.now_ns = cell.sim().now().as_nanos();
         d.sim_control(cell, core.cycle);
         d.sense(core.cycle, &mut core.faults);
+        d.tool_poses(cell, core.cycle);
         let mut estop = d.estop();
         let mut heartbeat = d.heartbeat();
         if core.supervise(d, heartbeat.take(), estop.as_deref()) == Transition::Armed {
@@ -1186,6 +1536,7 @@ fn lockstep(
                 d.refresh_connections();
                 refreshed = Instant::now();
             }
+            d.tares(core.cycle, core.armed(), &mut core.pending);
             if let Some(c) = core.armed()
                 && d.cycle_done(c, core.cycle)
             {
@@ -1239,19 +1590,71 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(BAD_CONFIG));
         }
     };
-    let cell = match cell::build_sim(&config) {
-        Ok(c) => c,
-        Err(e) => {
-            let _ = writeln!(std::io::stderr(), "error: {e}");
-            return Ok(ExitCode::from(BAD_CONFIG));
-        }
-    };
     let period = match config.physics_step() {
         Ok(p) => p,
         Err(e) => {
             let _ = writeln!(std::io::stderr(), "error: {}", config.locate(e));
             return Ok(ExitCode::from(BAD_CONFIG));
         }
+    };
+    let real_cell = config.has_real_backends();
+    if real_cell && (args.lockstep || args.sim_control) {
+        let _ = writeln!(
+            std::io::stderr(),
+            "error: `{}` has real devices: --lockstep and --sim-control are for simulated cells only",
+            config.name()
+        );
+        return Ok(ExitCode::from(BAD_CONFIG));
+    }
+    // A simulated cell, or every device opened with its driver (the
+    // simulated ones from the simulator). A device that did not open
+    // refuses the start: a cell is not armed without one of its drives.
+    let (sim_cell, mut opened) = if real_cell {
+        let opened = match real::open(&config) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = writeln!(std::io::stderr(), "error: {e}");
+                return Ok(ExitCode::from(BAD_CONFIG));
+            }
+        };
+        let failed: Vec<_> = opened.failures().map(|(n, _)| n.to_owned()).collect();
+        if !failed.is_empty() {
+            let mut o = std::io::stderr().lock();
+            for (name, e) in opened.failures() {
+                err(
+                    &mut o,
+                    format_args!("`{name}` did not open: {}", real::error_chain(e)),
+                );
+            }
+            err(
+                &mut o,
+                format_args!(
+                    "refusing to start: {} of {} devices did not open ({}); `hotcell selftest` checks them",
+                    failed.len(),
+                    opened.inventory().len(),
+                    failed.join(", ")
+                ),
+            );
+            return Ok(ExitCode::FAILURE);
+        }
+        (opened.sim_handle().cloned(), Some(opened))
+    } else {
+        match cell::build_sim(&config) {
+            Ok(c) => (Some(c), None),
+            Err(e) => {
+                let _ = writeln!(std::io::stderr(), "error: {e}");
+                return Ok(ExitCode::from(BAD_CONFIG));
+            }
+        }
+    };
+    let inventory = match (&opened, &sim_cell) {
+        (Some(r), _) => r.inventory().clone(),
+        (None, Some(s)) => s.inventory().clone(),
+        (None, None) => Inventory::default(),
+    };
+    let host = Host {
+        sim: sim_cell,
+        real_clock: opened.as_ref().map(RealCell::clock),
     };
     let cell_name = args
         .name
@@ -1290,8 +1693,36 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     } else {
         period / 2
     };
+    // A real cell's drives change state over a few bus cycles, and change
+    // mode by an SDO exchange.
+    let (transition_wait, driver_deadline) = if real_cell {
+        let sdo_cycles = real::SDO_TIMEOUT.as_nanos() / period.as_nanos().max(1);
+        (
+            2 * real::SDO_TIMEOUT,
+            args.driver_deadline.unwrap_or_else(|| {
+                u64::try_from(sdo_cycles)
+                    .unwrap_or(u64::MAX)
+                    .saturating_add(2)
+            }),
+        )
+    } else {
+        (reply_wait, args.driver_deadline.unwrap_or(2))
+    };
     quiet_driver_panics();
-    let mut d = Daemon::new(&cell, &ipc, &cell_name, recorder, args, reply_wait)?;
+    let mut source = match (&mut opened, &host.sim) {
+        (Some(r), _) => Source::Real(r),
+        (None, Some(s)) => Source::Sim(s),
+        (None, None) => anyhow::bail!("no cell was assembled"),
+    };
+    let mut d = Daemon::new(
+        &mut source,
+        &inventory,
+        &ipc,
+        &cell_name,
+        recorder,
+        args,
+        (reply_wait, transition_wait, driver_deadline),
+    )?;
     let rt_report = rt::apply(RtRequest {
         fifo_priority: args.rt_priority,
         lock_memory: args.lock_memory,
@@ -1304,15 +1735,20 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         let mut o = std::io::stdout().lock();
         writeln!(
             o,
-            "hotcell run: cell `{cell_name}`: {} devices, loop {:.0} Hz{}, heartbeat deadline {} cycles",
-            cell.inventory().len(),
+            "hotcell run: cell `{cell_name}`: {} devices{}, loop {:.0} Hz{}, heartbeat deadline {} cycles, driver deadline {} cycles",
+            inventory.len(),
+            match &opened {
+                Some(r) => format!(" (real backends, {} CAN buses)", r.buses().len()),
+                None => String::new(),
+            },
             1.0 / period.as_secs_f64(),
             if args.lockstep {
                 " (lockstep with the controller)"
             } else {
                 ""
             },
-            sup.config().heartbeat_deadline
+            sup.config().heartbeat_deadline,
+            d.driver_deadline
         )?;
         writeln!(o, "hotcell run: {rt_report}")?;
         writeln!(
@@ -1336,10 +1772,9 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         started: Instant::now(),
         stop_after,
     };
-    if args.lockstep {
-        lockstep(&mut core, &mut d, &cell, period, lockstep_timeout);
-    } else {
-        free_running(&mut core, &mut d, &cell, period)?;
+    match &host.sim {
+        Some(cell) if args.lockstep => lockstep(&mut core, &mut d, cell, period, lockstep_timeout),
+        _ => free_running(&mut core, &mut d, &host, period)?,
     }
     let (cycle, stats) = (core.cycle, &core.stats);
     let s = stats.summary();

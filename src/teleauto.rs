@@ -464,6 +464,107 @@ pub fn run_cut(
     )
 }
 
+/// What the cut needs of its cell besides the controller's own devices
+/// (the arm and the wrist sensor): the cell clock, the ground truth the
+/// figures are scored against (the tool pose, the pipe), the pipe's model
+/// for the controller (inspection's output), the simulated operator and
+/// faults, and the step to the next control period. In process it is the
+/// simulator itself ([`run_cut_on`]); [`crate::teleauto_ipc`] gets it
+/// from `hotcell run` over iceoryx2.
+pub trait CutCell {
+    /// The cell clock.
+    fn now(&self) -> hotcell_hal::Timestamp;
+
+    /// Ground truth `world_from_tool` of `arm` now.
+    ///
+    /// # Errors
+    /// The arm is unknown or its truth is not available.
+    fn tool_pose(&mut self, arm: &str) -> Result<Isometry3<f64>, TelecollabError>;
+
+    /// The scene's pipe `name`, world frame (ground truth).
+    ///
+    /// # Errors
+    /// [`TelecollabError::Missing`] when there is no such cylinder.
+    fn world_pipe(&mut self, name: &str) -> Result<PipeModel, TelecollabError>;
+
+    /// The controller's model of the pipe in the arm's base frame, given
+    /// `world_from_base` (inspection: it may take the cell's time).
+    ///
+    /// # Errors
+    /// The measurement failed.
+    fn pipe_model(
+        &mut self,
+        world_from_base: &Isometry3<f64>,
+    ) -> Result<PipeModel, TelecollabError>;
+
+    /// Injects a fault into `device` now.
+    ///
+    /// # Errors
+    /// The device is unknown, or the cell cannot inject.
+    fn inject(&mut self, device: &str, fault: FaultSpec) -> Result<(), TelecollabError>;
+
+    /// Sets what the simulated operator does.
+    ///
+    /// # Errors
+    /// The cell cannot steer its operator.
+    fn set_operator_intent(&mut self, intent: OperatorIntent) -> Result<(), TelecollabError>;
+
+    /// The master command the simulated operator gives now.
+    fn operator_master_command(&mut self) -> Vector6<f64>;
+
+    /// Advances the cell by `dt` (one control period) after a tick.
+    ///
+    /// # Errors
+    /// The cell could not step (another process's cell went safe, say).
+    fn step(&mut self, dt: Duration) -> Result<(), TelecollabError>;
+}
+
+/// The simulator as the cut's cell (in process).
+struct SimCut<'a> {
+    handle: &'a SimCellHandle,
+    source: &'a dyn PipeSource,
+    step: &'a mut dyn FnMut(Duration),
+}
+
+impl CutCell for SimCut<'_> {
+    fn now(&self) -> hotcell_hal::Timestamp {
+        self.handle.sim().now()
+    }
+
+    fn tool_pose(&mut self, arm: &str) -> Result<Isometry3<f64>, TelecollabError> {
+        Ok(self.handle.sim().arm_tool_pose(arm)?)
+    }
+
+    fn world_pipe(&mut self, name: &str) -> Result<PipeModel, TelecollabError> {
+        world_pipe(self.handle, name)
+    }
+
+    fn pipe_model(
+        &mut self,
+        world_from_base: &Isometry3<f64>,
+    ) -> Result<PipeModel, TelecollabError> {
+        self.source.pipe_model(self.handle, world_from_base)
+    }
+
+    fn inject(&mut self, device: &str, fault: FaultSpec) -> Result<(), TelecollabError> {
+        Ok(self.handle.sim().inject(device, fault)?)
+    }
+
+    fn set_operator_intent(&mut self, intent: OperatorIntent) -> Result<(), TelecollabError> {
+        self.handle.sim().set_operator_intent(intent);
+        Ok(())
+    }
+
+    fn operator_master_command(&mut self) -> Vector6<f64> {
+        self.handle.sim().operator_master_command()
+    }
+
+    fn step(&mut self, dt: Duration) -> Result<(), TelecollabError> {
+        (self.step)(dt);
+        Ok(())
+    }
+}
+
 /// Runs the cut on the cell `handle` built from `config`, the controller
 /// commanding `arm` — the simulator's arm, or the same arm's joints
 /// behind another backend (drives on a CAN network talking to emulated
@@ -474,7 +575,6 @@ pub fn run_cut(
 ///
 /// # Errors
 /// As [`run_cut`]; the arm's own errors converted by `From`.
-#[allow(clippy::too_many_lines)]
 pub fn run_cut_on<A>(
     config: &CellConfig,
     handle: &SimCellHandle,
@@ -489,8 +589,39 @@ where
     A::Error: Send + Sync + 'static,
     TelecollabError: From<A::Error>,
 {
-    let sim = handle.sim();
     let mut sensor = handle.monitored_force_sensor(&params.wrist_sensor)?;
+    let mut cell = SimCut {
+        handle,
+        source,
+        step,
+    };
+    run_cut_in(config, &mut cell, driver, params, arm, &mut sensor)
+}
+
+/// Runs the cut on `cell` (of `config`), the controller commanding `arm`
+/// and reading `sensor` (the arm's wrist sensor, tared first) — the
+/// simulator's devices ([`run_cut_on`]), or the same devices of another
+/// process's cell over iceoryx2 ([`crate::teleauto_ipc`]). The ground
+/// truth, the pipe's model, the operator and the faults come from `cell`.
+///
+/// # Errors
+/// As [`run_cut`]; the arm's own errors converted by `From`.
+#[allow(clippy::too_many_lines)]
+pub fn run_cut_in<A, S>(
+    config: &CellConfig,
+    cell: &mut dyn CutCell,
+    driver: Driver,
+    params: &CutParams,
+    arm: &mut A,
+    sensor: &mut S,
+) -> Result<CutRun, TelecollabError>
+where
+    A: ArmVelocity,
+    A::Error: Send + Sync + 'static,
+    TelecollabError: From<A::Error>,
+    S: hotcell_hal::force::ForceSensor + ForceSensorBias,
+    S::Error: Send + Sync + 'static,
+{
     sensor
         .tare()
         .map_err(|e| invalid("wrist sensor tare", e.to_string()))?;
@@ -522,11 +653,11 @@ where
     let base_from_tool0 = chain
         .forward(&q)
         .map_err(|e| invalid("arm model", e.to_string()))?;
-    let world_from_tool0 = sim.arm_tool_pose(&params.arm)?;
+    let world_from_tool0 = cell.tool_pose(&params.arm)?;
     let world_from_base = world_from_tool0 * base_from_tool0.inverse();
     // The cut, in the world (for the ideal) and in the base (for the
     // controller).
-    let wp = world_pipe(handle, &params.pipe)?;
+    let wp = cell.world_pipe(&params.pipe)?;
     let k = wp.axis.into_inner();
     let up = Vector3::z();
     let to_arm = {
@@ -551,7 +682,7 @@ where
         axle_along_axis: y0.dot(&k) >= 0.0,
     };
     let ideal = generate_tool_path(&wp, &spec_world).map_err(ctl_err)?;
-    let base_pipe = source.pipe_model(handle, &world_from_base)?;
+    let base_pipe = cell.pipe_model(&world_from_base)?;
     let base_from_world = world_from_base.inverse();
     let model_axis = world_from_base.rotation * base_pipe.axis.into_inner();
     let ctl_cfg = TeleautoConfig {
@@ -603,7 +734,7 @@ where
                 &chain,
                 (driver == Driver::Teleautonomy).then_some(&base_pipe),
                 &*arm,
-                &sensor,
+                &*sensor,
             )
             .map_err(|e| invalid("recording", e.to_string()))?,
         ),
@@ -621,32 +752,34 @@ where
     let mut dropout_injected = false;
     let length = ideal.length();
     let total = sweep.abs();
-    let t0 = sim.now().as_secs_f64();
+    let t0 = cell.now().as_secs_f64();
     loop {
-        let t = sim.now().as_secs_f64() - t0;
-        let truth = sim.arm_tool_pose(&params.arm)?;
+        let t = cell.now().as_secs_f64() - t0;
+        let truth = cell.tool_pose(&params.arm)?;
         let p = truth.translation.vector;
         let progress = ideal.progress_angle(&p);
         let frac = progress / total;
         // Faults at fractions of the cut.
         if started && !jam_injected && params.faults.jam_at.is_some_and(|f| frac >= f) {
             jam_injected = true;
-            sim.inject(
+            let at = cell.now().as_secs_f64();
+            cell.inject(
                 &params.arm,
                 FaultSpec {
                     kind: FaultKind::Stuck,
-                    at: sim.now().as_secs_f64(),
+                    at,
                     duration: Some(params.faults.jam_duration),
                 },
             )?;
         }
         if started && !dropout_injected && params.faults.dropout_at.is_some_and(|f| frac >= f) {
             dropout_injected = true;
-            sim.inject(
+            let at = cell.now().as_secs_f64();
+            cell.inject(
                 &params.wrist_sensor,
                 FaultSpec {
                     kind: FaultKind::Nan,
-                    at: sim.now().as_secs_f64(),
+                    at,
                     duration: Some(params.faults.dropout_duration),
                 },
             )?;
@@ -696,14 +829,14 @@ where
             // The master device is in the arm's base frame (k_v = k_Ω = 1).
             let lin = base_from_world.rotation * Vector3::new(cmd[0], cmd[1], cmd[2]);
             let ang = base_from_world.rotation * Vector3::new(cmd[3], cmd[4], cmd[5]);
-            sim.set_operator_intent(OperatorIntent::Master(Vector6::new(
+            cell.set_operator_intent(OperatorIntent::Master(Vector6::new(
                 lin.x, lin.y, lin.z, ang.x, ang.y, ang.z,
-            )));
+            )))?;
         }
-        let master = sim.operator_master_command();
+        let master = cell.operator_master_command();
         let r = match &tape {
-            Some(t) => t.tick(&mut ctl, &mut *arm, &mut sensor, &master, sim.now()),
-            None => ctl.tick(&mut *arm, &mut sensor, &master),
+            Some(t) => t.tick(&mut ctl, &mut *arm, &mut *sensor, &master, cell.now()),
+            None => ctl.tick(&mut *arm, &mut *sensor, &master),
         }
         .map_err(ctl_err)?;
         let s = ideal.nearest(&p);
@@ -737,7 +870,7 @@ where
         if finished || t >= params.max_seconds {
             break;
         }
-        step(DT);
+        cell.step(DT)?;
     }
     let counted: Vec<&CutSample> = samples.iter().filter(|s| s.counted).collect();
     let n = counted.len().max(1) as f64;
@@ -778,13 +911,13 @@ where
         dropout_hold_s: dropout_ticks as f64 * DT.as_secs_f64(),
         dropout_motion_mm: dropout_motion * 1e3,
     };
-    sim.set_operator_intent(OperatorIntent::Idle);
+    cell.set_operator_intent(OperatorIntent::Idle)?;
     Ok(CutRun {
         driver,
         ideal,
         samples,
         metrics,
-        simulated_seconds: sim.now().as_secs_f64() - t0,
+        simulated_seconds: cell.now().as_secs_f64() - t0,
     })
 }
 

@@ -37,7 +37,35 @@ fn selftest_of_the_simulated_cell_passes() {
     let o = hotcell(&["selftest", "config/sim-cell.toml"]);
     let t = text(&o);
     assert!(o.status.success(), "{t}");
-    assert!(t.contains("selftest: all 25 devices passed"), "{t}");
+    assert!(t.contains("selftest: all 26 devices passed"), "{t}");
+    let line = t.lines().find(|l| l.starts_with("master ")).unwrap();
+    assert!(
+        line.contains("operator-input") && line.contains("pass"),
+        "{line}"
+    );
+}
+
+#[test]
+fn selftest_reads_a_cobot_master() {
+    let p = temp_config(
+        "cobot-master.toml",
+        "[[operator_input]]\nname = \"hand\"\nbackend = { kind = \"cobot\" }\n",
+    );
+    let o = hotcell(&["selftest", p.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    assert!(t.contains("selftest: all 27 devices passed"), "{t}");
+    let line = t.lines().find(|l| l.starts_with("hand ")).unwrap();
+    assert!(line.contains("pass") && line.contains("20 reads"), "{line}");
+    // `devices` lists it with the cobot's health.
+    let o = hotcell(&["devices", p.to_str().unwrap()]);
+    let t = text(&o);
+    assert!(o.status.success(), "{t}");
+    let line = t.lines().find(|l| l.starts_with("hand ")).unwrap();
+    assert!(
+        line.contains("operator-input") && line.ends_with(" ok"),
+        "{line}"
+    );
 }
 
 #[test]
@@ -144,11 +172,15 @@ fn devices_of_a_real_cell_are_listed_not_opened() {
         );
     }
     assert!(line("sl-wrist-pt").contains(" sim "), "{t}");
-    // The self-test needs the devices opened: refused, naming the device.
+    // The self-test opens the devices: none of the hardware is here, so
+    // the real ones fail by name (the simulated ones pass).
     let o = hotcell(&["selftest", "config/example-real-cell.toml"]);
     let t = text(&o);
-    assert_eq!(o.status.code(), Some(2), "{t}");
-    assert!(t.contains("`arm` has the real backend `canopen`"), "{t}");
+    assert_eq!(o.status.code(), Some(1), "{t}");
+    let l = t.lines().find(|r| r.starts_with("arm-j1 ")).unwrap();
+    assert!(l.contains("FAIL") && l.contains("can-arm"), "{l}");
+    let l = t.lines().find(|r| r.starts_with("sl-wrist-pt ")).unwrap();
+    assert!(l.contains("pass"), "{l}");
 }
 
 /// A running `hotcell emulate …`, killed on drop.
@@ -464,8 +496,8 @@ fn demo_writes_metrics_and_report_deterministically() {
 
 /// Runs `hotcell measure CONFIG --json` and checks the pipe against the
 /// configured one (axis through `point` along `dir`, radius `radius`; the
-/// arm's base is the world in these configs) within 3σ plus the model
-/// error.
+/// arm's base is the world in these configs) within 3σ of the σ it
+/// reports.
 fn check_measurement(
     config: &str,
     out: &std::path::Path,
@@ -491,11 +523,8 @@ fn check_measurement(
     let p = vec3("axis_point_m");
     let d = vec3("axis_dir");
     let (sp, sd) = (f("axis_point_sigma_m"), f("axis_dir_sigma_rad"));
-    // Model error beyond the fit's σ: the pan/tilt's encoder (8.976e-4 rad
-    // a count) leaves up to half a count on each axis in base_from_cam,
-    // √2 · 4.5e-4 rad on the direction and that × the ≈ 0.9 m range on the
-    // position; the radius does not depend on the pose.
-    let q = 2f64.sqrt() * 0.5 * 8.976e-4;
+    // The σ reported is the whole error's: the fit's and the chain's (the
+    // pan/tilt encoders' quantisation through the head's kinematics).
     let dir = dir.normalize();
     let off = p - point.coords;
     let across = (off - dir * off.dot(&dir)).norm();
@@ -508,11 +537,8 @@ fn check_measurement(
     );
     assert!((d.norm() - 1.0).abs() < 1e-9);
     assert!((r - radius).abs() <= 3.0 * sr, "radius {r} ± {sr}");
-    assert!(
-        across <= 3.0 * sp + 0.9 * q,
-        "axis off by {across} m (σ {sp})"
-    );
-    assert!(angle <= 3.0 * sd + q, "axis tilted by {angle} rad (σ {sd})");
+    assert!(across <= 3.0 * sp, "axis off by {across} m (σ {sp})");
+    assert!(angle <= 3.0 * sd, "axis tilted by {angle} rad (σ {sd})");
     // The scan's view of the thinner, turned pipe triangulates ≈ 110 dots
     // (the aimed view of the reference pipe ≈ 190); the fit's σ carries the
     // count, the bound only refuses a starved fit.

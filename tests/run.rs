@@ -730,7 +730,8 @@ fn cobot_controller_process() {
         .unwrap();
     // The handle sensor's full scale from config/sim-cell.toml.
     let range = Wrench::from_parts(Vector3::repeat(290.0), Vector3::repeat(10.0));
-    let mut sensor = IpcForceSensor::open(&ipc, &cell, "cobot-handle-ft", range, stale).unwrap();
+    let mut sensor =
+        IpcForceSensor::open(&ipc, &cell, "cobot-handle-ft", id, range, stale).unwrap();
     let mut dev = hal_backend::cobot(&ipc, &cell, id, [steering; 6], cylinder, stale).unwrap();
     // Lockstep (`hotcell run --lockstep`): "done with cycle k" after the
     // commands of cycle k (a free-running daemon does not listen).
@@ -791,44 +792,14 @@ fn cobot_controller_process() {
     panic!("the cobot controller did not finish ({ticks} ticks)");
 }
 
-/// A force sensor tared in the client, as [`IpcForceSensor`] tares (the
-/// daemon publishes the device's raw samples): the bias is a reading, and
-/// every reading has it subtracted the same way.
-struct ClientTared<S> {
-    inner: S,
-    bias: nalgebra::Vector6<f64>,
-}
-
-impl<S: hotcell_hal::ErrorType> hotcell_hal::ErrorType for ClientTared<S> {
-    type Error = S::Error;
-}
-
-impl<S: hotcell_hal::force::ForceSensor> hotcell_hal::force::ForceSensor for ClientTared<S> {
-    fn range(&self) -> Wrench {
-        self.inner.range()
-    }
-
-    fn read(&mut self) -> Result<hotcell_hal::force::WrenchSample, S::Error> {
-        let mut s = self.inner.read()?;
-        s.wrench = Wrench::from_vector6(&(s.wrench.to_vector6() - self.bias));
-        Ok(s)
-    }
-}
-
-impl<S: hotcell_hal::force::ForceSensor> ForceSensorBias for ClientTared<S> {
-    fn tare(&mut self) -> Result<(), S::Error> {
-        self.bias = self.inner.read()?.wrench.to_vector6();
-        Ok(())
-    }
-}
-
 /// The lockstep daemon (`hotcell run --lockstep`) steps the simulated cell
 /// one cycle per controller cycle: the unchanged cobot controller in its
 /// own process over iceoryx2 moves the platform exactly (bit for bit) as
 /// the same controller in process on the same seed, against the same
 /// device semantics (the cell starts in its safe state, wheels at φ = 0
-/// and the cylinder stopped; the handle sensor is tared in the client from
-/// its first sample, as the HAL over iceoryx2 tares). When the controller
+/// and the cylinder stopped; the handle sensor is tared by the device, in
+/// process by the simulator, out of process by the daemon on the
+/// controller's request through the HAL over iceoryx2). When the controller
 /// process ends, the lockstep timeout hands the cell to the heartbeat
 /// deadline, which puts it in its safe state.
 #[test]
@@ -855,10 +826,7 @@ fn in_lockstep_the_out_of_process_cobot_controller_matches_the_in_process_run_ex
         w.command_angle(0.0).unwrap();
     }
     cyl.command_velocity(0.0).unwrap();
-    let mut sensor = ClientTared {
-        inner: handle.monitored_force_sensor("cobot-handle-ft").unwrap(),
-        bias: nalgebra::Vector6::zeros(),
-    };
+    let mut sensor = handle.monitored_force_sensor("cobot-handle-ft").unwrap();
     sensor.tare().unwrap();
     let dt = Duration::from_millis(1);
     let mut last = None;
@@ -1318,4 +1286,138 @@ fn a_device_clocked_loop_follows_the_sim_force_stream_draining_to_the_newest() {
     let mut silent = DeviceClocked::new(std::sync::mpsc::channel::<u8>().1, Duration::ZERO);
     assert!(silent.wait().is_err());
     assert_eq!(silent.silences(), 1);
+}
+
+// ---------------------------------------------------------------------------
+// The demo's teleautonomy cut out of process.
+// ---------------------------------------------------------------------------
+
+/// The environment variable that turns `teleauto_controller_process` into
+/// the cut's controller child: the cell name.
+const TELEAUTO_ENV: &str = "HOTCELL_TEST_TELEAUTO_CELL";
+
+/// The figures of a cut, as exact bits, named.
+fn metric_bits(m: &hotcell::teleauto::CutMetrics) -> Vec<(&'static str, u64)> {
+    vec![
+        ("path_rms_mm", m.path_rms_mm.to_bits()),
+        ("path_max_mm", m.path_max_mm.to_bits()),
+        ("orientation_err_deg", m.orientation_err_deg.to_bits()),
+        ("orientation_max_deg", m.orientation_max_deg.to_bits()),
+        ("depth_err_mm", m.depth_err_mm.to_bits()),
+        ("duration_s", m.duration_s.to_bits()),
+        ("jams", u64::from(m.jams)),
+        ("recoveries", u64::from(m.recoveries)),
+        ("completed", u64::from(m.completed)),
+        ("dropout_hold_s", m.dropout_hold_s.to_bits()),
+        ("dropout_motion_mm", m.dropout_motion_mm.to_bits()),
+    ]
+}
+
+/// `hotcell demo`'s teleautonomy cut (`teleautonomy.auto`: the pipe
+/// perceived by structured light, no faults) runs out of process: the
+/// daemon (`hotcell run --lockstep --sim-control`) hosts the arm and its
+/// wrist sensor, the controller child builds the same controller on
+/// `IpcArm` + `IpcForceSensor` (`hotcell::teleauto_ipc`) and cuts to the
+/// end; every figure equals the in-process run's on the same seed, bit for
+/// bit. (The pipe is measured in the child on its own copy of the cell,
+/// the same seed's simulated measurement; the truth the figures are
+/// scored against is the daemon's `arm/sim_tool_pose`.)
+#[test]
+fn in_lockstep_the_out_of_process_teleautonomy_cut_matches_the_in_process_run_exactly() {
+    let _serial = serial();
+    use hotcell::teleauto::{CutParams, Driver, PerceivedPipe, run_cut};
+    let config =
+        hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
+            .unwrap();
+    let source = PerceivedPipe {
+        config: config.clone(),
+        sensor: None,
+    };
+    let reference = run_cut(
+        &config,
+        Driver::Teleautonomy,
+        &CutParams::default(),
+        &source,
+    )
+    .unwrap();
+    let m = reference.metrics;
+    assert!(m.completed, "the in-process cut completes: {m:?}");
+
+    let cell = format!("sim-cell-teleauto-{}", std::process::id());
+    let (daemon, mut out) = start_daemon(
+        &cell,
+        &["--sim-control", "--lockstep", "--lockstep-timeout", "10"],
+    );
+    let mut reap = Reap(vec![daemon]);
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .args([
+            "--exact",
+            "teleauto_controller_process",
+            "--ignored",
+            "--nocapture",
+        ])
+        .env(TELEAUTO_ENV, &cell)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut child_out = BufReader::new(child.stdout.take().unwrap());
+    reap.0.push(child);
+    let line = read_line_containing(&mut child_out, "metrics ");
+    let _ = read_line_containing(&mut child_out, "test result");
+    let mut child = reap.0.pop().unwrap();
+    assert!(child.wait().unwrap().success());
+    let daemon = reap.0.pop().unwrap();
+    let _ = stop_or_kill(daemon, &mut out);
+    let got: Vec<(String, u64)> = line
+        .split_whitespace()
+        .skip(1)
+        .map(|kv| {
+            let (k, v) = kv.split_once('=').unwrap();
+            (k.to_owned(), u64::from_str_radix(v, 16).unwrap())
+        })
+        .collect();
+    let want = metric_bits(&m);
+    println!("in process:     {m:?}");
+    println!("out of process: {line}");
+    assert_eq!(got.len(), want.len(), "{line}");
+    for ((gk, gv), (wk, wv)) in got.iter().zip(&want) {
+        assert_eq!(gk, wk);
+        assert_eq!(
+            gv, wv,
+            "{wk}: out of process {gv:#x}, in process {wv:#x} ({m:?})"
+        );
+    }
+}
+
+/// The cut's controller child (run by the test above): the teleautonomy
+/// cut over iceoryx2 against the lockstep daemon; prints its figures as
+/// exact bits.
+#[test]
+#[ignore = "the controller process of in_lockstep_the_out_of_process_teleautonomy_cut_…"]
+fn teleauto_controller_process() {
+    let cell =
+        std::env::var(TELEAUTO_ENV).expect("run by in_lockstep_the_out_of_process_teleautonomy_…");
+    let config =
+        hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
+            .unwrap();
+    let ipc = Ipc::new(false).unwrap();
+    let at = hotcell::teleauto_ipc::IpcCut {
+        cell,
+        controller_id: (u64::from(std::process::id()) << 24) ^ 0x007e_1ea0,
+        wait: Duration::from_secs(10),
+    };
+    let run = hotcell::teleauto_ipc::run_cut_over_ipc(
+        &config,
+        &ipc,
+        &at,
+        &hotcell::teleauto::CutParams::default(),
+    )
+    .unwrap();
+    let fields: Vec<String> = metric_bits(&run.metrics)
+        .iter()
+        .map(|(k, v)| format!("{k}={v:x}"))
+        .collect();
+    eprintln!("out of process: {:?}", run.metrics);
+    println!("metrics {}", fields.join(" "));
 }

@@ -13,6 +13,7 @@ use core::time::Duration;
 use hotcell_hal::camera::Camera;
 use hotcell_hal::cylinder::PowerCylinder;
 use hotcell_hal::force::ForceSensorBias;
+use hotcell_hal::operator::{MasterSample, OperatorInput};
 use hotcell_hal::pantilt::{PanTilt, PanTiltPair};
 use hotcell_hal::projector::{Projector, ProjectorIntensity};
 use hotcell_hal::servo::{Arm, ArmPosition, JointState, Servo};
@@ -493,4 +494,159 @@ pub fn power_cylinder<D: PowerCylinder + Device>(
         Ok(String::new())
     });
     r.finish(dev)
+}
+
+/// How many reads [`operator_input`] makes, 2 ms apart.
+pub const OPERATOR_INPUT_READS: usize = 20;
+
+/// Operator input: read the master command [`OPERATOR_INPUT_READS`] times,
+/// checking that every read succeeds with a command that is finite and
+/// within `[-1, 1]` per component, and that stamps and sequence numbers
+/// never go back. It does not require rest: the operator may be holding
+/// the device.
+pub fn operator_input<D: OperatorInput + Device>(
+    dev: &mut D,
+    pacer: &mut impl Pacer,
+) -> DeviceReport {
+    let mut r = Recorder::new();
+    r.step("read", || {
+        let mut last: Option<MasterSample> = None;
+        let (mut lin, mut ang) = (0.0_f64, 0.0_f64);
+        let mut age = Duration::ZERO;
+        for _ in 0..OPERATOR_INPUT_READS {
+            pacer.wait(Duration::from_millis(2));
+            let s = hal(dev.read())?;
+            let v = s.command.to_vector6();
+            check(v.iter().all(|c| c.is_finite() && c.abs() <= 1.0), || {
+                format!("command outside [-1, 1]: {:?}", v.as_slice())
+            })?;
+            if let Some(l) = last {
+                check(s.stamp >= l.stamp && s.sequence >= l.sequence, || {
+                    format!(
+                        "sample (stamp {:?}, sequence {}) after (stamp {:?}, sequence {})",
+                        s.stamp, s.sequence, l.stamp, l.sequence
+                    )
+                })?;
+            }
+            lin = lin.max(s.command.linear().amax());
+            ang = ang.max(s.command.angular().amax());
+            age = age.max(s.age);
+            last = Some(s);
+        }
+        Ok(format!(
+            "{OPERATOR_INPUT_READS} reads, |v_m| <= {lin:.3}, |Ω_m| <= {ang:.3}, age <= {:.1} ms",
+            age.as_secs_f64() * 1e3
+        ))
+    });
+    r.finish(dev)
+}
+
+#[cfg(test)]
+mod tests {
+    use hotcell_hal::operator::{Buttons, MasterCommand};
+    use hotcell_hal::{DeviceInfo, ErrorType};
+    use nalgebra::Vector3;
+
+    use super::*;
+
+    #[derive(Debug, thiserror::Error)]
+    #[error("unplugged")]
+    struct Unplugged;
+
+    impl Error for Unplugged {
+        fn kind(&self) -> ErrorKind {
+            ErrorKind::Disconnected
+        }
+    }
+
+    /// An input whose `k`-th read is `script(k)`.
+    struct Input<S> {
+        script: S,
+        k: u64,
+    }
+
+    impl<S> ErrorType for Input<S> {
+        type Error = Unplugged;
+    }
+
+    impl<S> Device for Input<S> {
+        fn info(&self) -> DeviceInfo {
+            DeviceInfo {
+                name: "in".into(),
+                class: DeviceClass::OperatorInput,
+                vendor: "test".into(),
+                model: "scripted".into(),
+                serial: None,
+                firmware: None,
+            }
+        }
+        fn health(&mut self) -> Health {
+            Health::Ok
+        }
+    }
+
+    impl<S: FnMut(u64) -> Result<MasterSample, Unplugged>> OperatorInput for Input<S> {
+        fn read(&mut self) -> Result<MasterSample, Unplugged> {
+            self.k += 1;
+            (self.script)(self.k)
+        }
+    }
+
+    struct Clock(Timestamp);
+
+    impl Pacer for Clock {
+        fn wait(&mut self, dt: Duration) {
+            self.0 = Timestamp::from_nanos(self.0.as_nanos() + dt.as_nanos() as u64);
+        }
+        fn now(&self) -> Timestamp {
+            self.0
+        }
+    }
+
+    fn sample(k: u64, x: f64) -> MasterSample {
+        MasterSample {
+            stamp: Timestamp::from_nanos(k * 2_000_000),
+            age: Duration::from_millis(1),
+            sequence: k,
+            command: MasterCommand::saturating(
+                Vector3::new(x, 0.0, 0.0),
+                Vector3::new(0.0, 0.0, -x),
+                Buttons::NONE,
+            ),
+        }
+    }
+
+    fn run<S: FnMut(u64) -> Result<MasterSample, Unplugged>>(script: S) -> DeviceReport {
+        operator_input(&mut Input { script, k: 0 }, &mut Clock(Timestamp::ZERO))
+    }
+
+    #[test]
+    fn a_fresh_input_in_range_passes() {
+        let r = run(|k| Ok(sample(k, 0.25)));
+        assert!(r.passed(), "{r:?}");
+        assert_eq!(r.class, DeviceClass::OperatorInput);
+        assert!(
+            r.summary()
+                .contains("20 reads, |v_m| <= 0.250, |Ω_m| <= 0.250"),
+            "{}",
+            r.summary()
+        );
+    }
+
+    #[test]
+    fn an_error_or_a_sample_going_back_fails() {
+        let r = run(|k| {
+            if k == 7 {
+                Err(Unplugged)
+            } else {
+                Ok(sample(k, 0.0))
+            }
+        });
+        let (what, why) = r.failure().unwrap();
+        assert_eq!((what, why.kind), ("read", Some(ErrorKind::Disconnected)));
+        let r = run(|k| Ok(sample(if k == 5 { 1 } else { k }, 0.0)));
+        let (_, why) = r.failure().unwrap();
+        assert_eq!(why.kind, None);
+        assert!(why.message.contains("after"), "{why}");
+    }
 }

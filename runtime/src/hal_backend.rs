@@ -6,7 +6,11 @@
 //!   sample of `<sensor>/wrench` ("drain to newest"); a sensor that has
 //!   not published for longer than its `stale_after` is
 //!   [`ErrorKind::Stale`], one that never published [`ErrorKind::Timeout`].
-//!   The tare is taken in the client (the daemon publishes raw samples).
+//!   The tare is the device's own, as in process: [`ForceSensorBias::tare`]
+//!   asks the daemon (`<sensor>/tare`), which tares the sensor in that
+//!   cycle and republishes the cycle's sample tared; the call returns when
+//!   that sample is here (the simulated sensor tares noiselessly, so an
+//!   out-of-process controller reads what the same one reads in process).
 //! - [`cobot`] gives six [`IpcWheel`]s ([`SteeredWheel`]) and an
 //!   [`IpcCylinder`] ([`PowerCylinder`]) over `cobot/wheel_states` and
 //!   `cobot/command`. Commands are checked like a device would (NaN →
@@ -33,7 +37,8 @@ use hotcell_hal::{ErrorKind, ErrorType, Timestamp};
 use nalgebra::Vector6;
 
 use crate::ipc::{
-    self, CobotCommandMsg, ForceSampleMsg, Ipc, IpcError, MAX_WHEELS, Pub, Sub, WheelStatesMsg,
+    self, CobotCommandMsg, ForceSampleMsg, ForceTareMsg, Ipc, IpcError, MAX_WHEELS, Pub, Sub,
+    WheelStatesMsg,
 };
 
 /// Wheels of the cobot.
@@ -61,6 +66,14 @@ pub enum IpcDeviceError {
         age: Duration,
         /// The limit.
         limit: Duration,
+    },
+    /// The daemon did not confirm a tare in time.
+    #[error("no tared sample on `{service}` within {waited:?} of the tare request")]
+    TareTimeout {
+        /// The sample service.
+        service: String,
+        /// How long the client waited.
+        waited: Duration,
     },
     /// The daemon publishes fewer wheels than the client needs.
     #[error("`{service}` carries {count} wheels; wheel {index} was asked for")]
@@ -108,7 +121,7 @@ impl hotcell_hal::Error for IpcDeviceError {
     fn kind(&self) -> ErrorKind {
         match self {
             Self::Ipc(e) => hotcell_hal::Error::kind(e),
-            Self::NoData { .. } => ErrorKind::Timeout,
+            Self::NoData { .. } | Self::TareTimeout { .. } => ErrorKind::Timeout,
             Self::Stale { .. } => ErrorKind::Stale,
             Self::MissingWheel { .. } => ErrorKind::Protocol,
             Self::NotFinite { .. } | Self::WrongLength { .. } => ErrorKind::InvalidCommand,
@@ -208,18 +221,24 @@ pub fn check_range(
     }
 }
 
-/// A force sensor published by the daemon (`<sensor>/wrench`).
+/// A force sensor published by the daemon (`<sensor>/wrench`, tared
+/// through `<sensor>/tare`).
 #[derive(Debug)]
 pub struct IpcForceSensor {
     newest: Newest<ForceSampleMsg>,
+    tare_pub: Pub<ForceTareMsg>,
+    controller_id: u64,
+    tare_sequence: u64,
     range: Wrench,
-    bias: Vector6<f64>,
 }
 
 impl IpcForceSensor {
-    /// Subscribes to `hotcell/<cell>/<sensor>/wrench`. `range` is the
-    /// sensor's full scale (from the cell config); a sample older than
-    /// `stale_after` is [`ErrorKind::Stale`].
+    /// Subscribes to `hotcell/<cell>/<sensor>/wrench` and tares through
+    /// `hotcell/<cell>/<sensor>/tare` as `controller_id` (as in its
+    /// heartbeat: the daemon honours the armed controller's tares only).
+    /// `range` is the sensor's full scale (from the cell config); a sample
+    /// older than `stale_after` is [`ErrorKind::Stale`], and a tare not
+    /// confirmed within `stale_after` is [`ErrorKind::Timeout`].
     ///
     /// # Errors
     /// [`IpcError`] naming the service.
@@ -227,20 +246,19 @@ impl IpcForceSensor {
         ipc: &Ipc,
         cell: &str,
         sensor: &str,
+        controller_id: u64,
         range: Wrench,
         stale_after: Duration,
     ) -> Result<Self, IpcError> {
         let sub = ipc.subscriber(&ipc::service_name(cell, sensor, "wrench")?)?;
+        let tare_pub = ipc.publisher(&ipc::service_name(cell, sensor, "tare")?)?;
         Ok(Self {
             newest: Newest::new(sub, stale_after),
+            tare_pub,
+            controller_id,
+            tare_sequence: 0,
             range,
-            bias: Vector6::zeros(),
         })
-    }
-
-    fn raw(&mut self) -> Result<(ForceSampleMsg, Vector6<f64>), IpcDeviceError> {
-        let m = self.newest.get()?;
-        Ok((m, Vector6::from_column_slice(&m.wrench)))
     }
 }
 
@@ -254,20 +272,44 @@ impl ForceSensor for IpcForceSensor {
     }
 
     fn read(&mut self) -> Result<WrenchSample, IpcDeviceError> {
-        let (m, w) = self.raw()?;
+        let m = self.newest.get()?;
         Ok(WrenchSample {
             stamp: Timestamp::from_nanos(m.stamp_ns),
             sequence: m.sequence,
-            wrench: Wrench::from_vector6(&(w - self.bias)),
+            wrench: Wrench::from_vector6(&Vector6::from_column_slice(&m.wrench)),
             saturated: m.saturated != 0,
         })
     }
 }
 
 impl ForceSensorBias for IpcForceSensor {
+    /// Asks the daemon to tare the sensor and waits (polling every 20 µs,
+    /// up to `stale_after`) for the tared sample: every read after this
+    /// returns the daemon's tared samples.
     fn tare(&mut self) -> Result<(), IpcDeviceError> {
-        self.bias = self.raw()?.1;
-        Ok(())
+        let before = self.newest.get()?.tares;
+        self.tare_sequence += 1;
+        // A daemon that subscribed after this client opened is reached too.
+        let _ = self.tare_pub.update_connections();
+        self.tare_pub
+            .publish(ForceTareMsg::new(self.controller_id, self.tare_sequence))?;
+        let started = Instant::now();
+        loop {
+            if let Some(m) = self.newest.sub.latest()? {
+                self.newest.last = Some((m, Instant::now()));
+                if m.tares != before {
+                    return Ok(());
+                }
+            }
+            let waited = started.elapsed();
+            if waited > self.newest.stale_after {
+                return Err(IpcDeviceError::TareTimeout {
+                    service: self.newest.service().to_owned(),
+                    waited,
+                });
+            }
+            std::thread::sleep(Duration::from_micros(20));
+        }
     }
 }
 
@@ -455,41 +497,93 @@ mod tests {
     }
 
     #[test]
-    fn force_sensor_reads_the_newest_sample_and_goes_stale() {
+    fn force_sensor_reads_the_newest_sample_tares_through_the_daemon_and_goes_stale() {
         let ipc = Ipc::new(false).unwrap();
         let cell = cell();
         let publisher = ipc
             .publisher::<ForceSampleMsg>(&ipc::service_name(&cell, "ft", "wrench").unwrap())
             .unwrap();
-        let mut s = IpcForceSensor::open(
-            &ipc,
-            &cell,
-            "ft",
-            Wrench::default(),
-            Duration::from_millis(50),
-        )
-        .unwrap();
+        // The daemon's side: takes the tare request, republishes the
+        // cycle's sample tared (count 1).
+        let daemon_cell = cell.clone();
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let daemon = std::thread::spawn(move || {
+            let ipc = Ipc::new(false).unwrap();
+            let requests = ipc
+                .subscriber::<ForceTareMsg>(&ipc::service_name(&daemon_cell, "ft", "tare").unwrap())
+                .unwrap();
+            let samples = ipc
+                .publisher::<ForceSampleMsg>(
+                    &ipc::service_name(&daemon_cell, "ft", "wrench").unwrap(),
+                )
+                .unwrap();
+            ready_tx.send(()).unwrap();
+            let started = Instant::now();
+            loop {
+                if let Some(r) = requests.latest().unwrap() {
+                    let tared = WrenchSample {
+                        stamp: Timestamp::from_nanos(1_000),
+                        sequence: 1,
+                        wrench: Wrench::default(),
+                        saturated: false,
+                    };
+                    samples
+                        .publish(ForceSampleMsg::new(1, &tared).with_tares(1))
+                        .unwrap();
+                    return r;
+                }
+                assert!(
+                    started.elapsed() < Duration::from_secs(10),
+                    "no tare request"
+                );
+                std::thread::sleep(Duration::from_micros(100));
+            }
+        });
+        ready.recv().unwrap();
+        let stale = Duration::from_millis(300);
+        let mut s = IpcForceSensor::open(&ipc, &cell, "ft", 5, Wrench::default(), stale).unwrap();
         let e = s.read().unwrap_err();
         assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+        let e = s.tare().unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Timeout, "no sample to tare: {e}");
         let mut w = WrenchSample {
             stamp: Timestamp::from_nanos(1_000),
             sequence: 1,
             wrench: Wrench::from_vector6(&Vector6::new(1.0, 2.0, 3.0, 0.1, 0.2, 0.3)),
             saturated: false,
         };
-        publisher.publish(ForceSampleMsg::new(1, &w)).unwrap();
-        s.tare().unwrap();
+        // The tare's wait is bounded by `stale`: a request the daemon did
+        // not answer in time is retried, with a fresh sample to tare.
+        let started = Instant::now();
+        loop {
+            publisher.publish(ForceSampleMsg::new(1, &w)).unwrap();
+            match s.tare() {
+                Ok(()) => break,
+                Err(e) => {
+                    assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+                    assert!(started.elapsed() < Duration::from_secs(10), "{e}");
+                }
+            }
+        }
+        let request = daemon.join().unwrap();
+        assert_eq!(request.controller_id, 5);
+        let r = s.read().unwrap();
+        assert_eq!(r.wrench.force.x, 0.0, "the daemon's tared sample");
         w.sequence = 2;
         w.wrench = Wrench::from_vector6(&Vector6::new(1.5, 2.0, 3.0, 0.1, 0.2, 0.3));
-        publisher.publish(ForceSampleMsg::new(2, &w)).unwrap();
+        publisher
+            .publish(ForceSampleMsg::new(2, &w).with_tares(1))
+            .unwrap();
         w.sequence = 3;
-        w.wrench = Wrench::from_vector6(&Vector6::new(2.0, 2.0, 3.0, 0.1, 0.2, 0.3));
-        publisher.publish(ForceSampleMsg::new(3, &w)).unwrap();
+        w.wrench = Wrench::from_vector6(&Vector6::new(0.5, 0.25, 3.0, 0.1, 0.2, 0.3));
+        publisher
+            .publish(ForceSampleMsg::new(3, &w).with_tares(1))
+            .unwrap();
         let r = s.read().unwrap();
         assert_eq!(r.sequence, 3, "drained to the newest");
-        approx::assert_relative_eq!(r.wrench.force.x, 1.0, epsilon = 1e-12);
-        approx::assert_relative_eq!(r.wrench.force.y, 0.0, epsilon = 1e-12);
-        std::thread::sleep(Duration::from_millis(80));
+        assert_eq!(r.wrench.force.x, 0.5, "published as the daemon tared it");
+        assert_eq!(r.wrench.force.y, 0.25);
+        std::thread::sleep(Duration::from_millis(400));
         let e = s.read().unwrap_err();
         assert_eq!(e.kind(), ErrorKind::Stale, "{e}");
     }

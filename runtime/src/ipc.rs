@@ -242,14 +242,16 @@ pub struct ForceSampleMsg {
     pub wrench: [f64; 6],
     /// 1 when a gauge saturated (the wrench is then a lower bound).
     pub saturated: u32,
-    /// Zero.
-    pub reserved: u32,
+    /// Tares the daemon has applied to the sensor since it started
+    /// (`<sensor>/tare`): a sample with a count below the one a client
+    /// waits for was taken before its tare.
+    pub tares: u32,
 }
 message!(
     ForceSampleMsg,
     1,
     "hotcell::ForceSample",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 wrench: [f64; 6]\n80 saturated: u32\n84 reserved: u32\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 wrench: [f64; 6]\n80 saturated: u32\n84 tares: u32\n"
 );
 
 impl ForceSampleMsg {
@@ -266,7 +268,100 @@ impl ForceSampleMsg {
             sequence: sample.sequence,
             wrench: [v[0], v[1], v[2], v[3], v[4], v[5]],
             saturated: u32::from(sample.saturated),
-            reserved: 0,
+            tares: 0,
+        }
+    }
+
+    /// The message with the daemon's tare count.
+    #[must_use]
+    pub const fn with_tares(mut self, tares: u32) -> Self {
+        self.tares = tares;
+        self
+    }
+}
+
+/// A controller's request to tare a force sensor (`<sensor>/tare`): the
+/// daemon tares the device itself (the simulated sensor noiselessly, as in
+/// process) in the cycle it receives the request, re-reads it and
+/// publishes the tared sample of that cycle with its tare count
+/// ([`ForceSampleMsg::tares`]) one higher. Honoured from the armed
+/// controller only.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::ForceTare")]
+pub struct ForceTareMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<ForceTareMsg>()` (24).
+    pub size: u32,
+    /// The controller instance (as in its heartbeat).
+    pub controller_id: u64,
+    /// Increments per request.
+    pub sequence: u64,
+}
+message!(
+    ForceTareMsg,
+    1,
+    "hotcell::ForceTare",
+    "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n"
+);
+
+impl ForceTareMsg {
+    /// Request `sequence` of `controller_id`.
+    #[must_use]
+    pub fn new(controller_id: u64, sequence: u64) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            controller_id,
+            sequence,
+        }
+    }
+}
+
+/// Ground truth of an arm's tool pose in a simulated cell
+/// (`<arm>/sim_tool_pose`, published every cycle by `hotcell run
+/// --sim-control` only): what the simulator knows and no sensor measures,
+/// for tests that score a run against the truth (the teleautonomy cut's
+/// path figures) from another process.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::SimToolPose")]
+pub struct SimToolPoseMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<SimToolPoseMsg>()` (80).
+    pub size: u32,
+    /// The daemon cycle that published it.
+    pub cycle: u64,
+    /// The cell clock at the cycle's sensing, ns.
+    pub stamp_ns: u64,
+    /// `world_from_tool` translation, m.
+    pub translation: [f64; 3],
+    /// `world_from_tool` rotation, unit quaternion `[i, j, k, w]`.
+    pub rotation: [f64; 4],
+}
+message!(
+    SimToolPoseMsg,
+    1,
+    "hotcell::SimToolPose",
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 translation: [f64; 3]\n48 rotation: [f64; 4]\n"
+);
+
+impl SimToolPoseMsg {
+    /// The pose `[x, y, z]`, `[i, j, k, w]` at `cycle`, cell clock
+    /// `stamp_ns`.
+    #[must_use]
+    pub fn new(cycle: u64, stamp_ns: u64, translation: [f64; 3], rotation: [f64; 4]) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns,
+            translation,
+            rotation,
         }
     }
 }
@@ -1111,6 +1206,9 @@ mod tests {
         assert_eq!(size_of::<SimControlMsg>(), 144);
         assert_eq!(size_of::<CycleDoneMsg>(), 24);
         assert_eq!(size_of::<EStopMsg>(), 24);
+        assert_eq!(size_of::<ForceTareMsg>(), 24);
+        assert_eq!(size_of::<SimToolPoseMsg>(), 80);
+        assert_eq!(core::mem::offset_of!(ForceSampleMsg, tares), 84);
         assert_eq!(core::mem::offset_of!(SimControlMsg, device), 80);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, text), 48);
         assert_eq!(core::mem::offset_of!(JointStatesMsg, position), 32);
@@ -1149,6 +1247,8 @@ mod tests {
         assert_eq!(layout_end::<SimControlMsg>(), size_of::<SimControlMsg>());
         assert_eq!(layout_end::<CycleDoneMsg>(), size_of::<CycleDoneMsg>());
         assert_eq!(layout_end::<EStopMsg>(), size_of::<EStopMsg>());
+        assert_eq!(layout_end::<ForceTareMsg>(), size_of::<ForceTareMsg>());
+        assert_eq!(layout_end::<SimToolPoseMsg>(), size_of::<SimToolPoseMsg>());
         let c = SimControlMsg::new(
             1,
             CONTROL_INJECT_FAULT,

@@ -2,12 +2,20 @@
 //! reads what the simulated operator pushes) or an arm's wrist sensor (it
 //! reads the tool's contact with the scene), with noise, bias, drift and
 //! saturation.
+//!
+//! A sample's noise is a property of the sample, not of its reading: it is
+//! drawn from the sensor's own stream for that sample's sequence number
+//! (ChaCha stream `sequence + 1` of the sensor's seed; stream 0 is the
+//! bias and drift), so reading the sensor more often, less often or twice
+//! (an in-process controller every 2 ms, `hotcell run` every cycle, a
+//! re-read after a tare) gives every sample the same value.
 
 use hotcell_hal::force::{
     ForceSensor, ForceSensorBias, ForceSensorClearBias, Wrench, WrenchSample,
 };
 use hotcell_hal::{Device, DeviceClass, DeviceInfo, ErrorType, Health, Timestamp};
 use nalgebra::Vector3;
+use rand::SeedableRng as _;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, StandardNormal};
 use serde::Deserialize;
@@ -73,6 +81,9 @@ pub(crate) struct ForcePlant {
     pub(crate) params: SimForceParams,
     pub(crate) faults: Faults,
     rng: ChaCha8Rng,
+    /// The sample noise's generator (stream 0; a sample's stream is set
+    /// from its sequence number).
+    noise: ChaCha8Rng,
     bias: Wrench,
     drift: Wrench,
     tare: Wrench,
@@ -94,6 +105,7 @@ impl ForcePlant {
         params: SimForceParams,
         mut rng: ChaCha8Rng,
     ) -> Self {
+        let noise = ChaCha8Rng::from_seed(rng.get_seed());
         let bias = Wrench::from_parts(
             normal3(&mut rng, params.bias),
             normal3(&mut rng, params.bias * 0.05),
@@ -104,6 +116,7 @@ impl ForcePlant {
             params,
             faults: Faults::default(),
             rng,
+            noise,
             bias,
             drift: Wrench::default(),
             tare: Wrench::default(),
@@ -213,8 +226,10 @@ impl ForceSensor for SimForceSensor {
             let burst = p.faults.noise(t);
             let fs = (p.params.force_noise.powi(2) + burst * burst).sqrt();
             let ts = (p.params.torque_noise.powi(2) + (burst * 0.05).powi(2)).sqrt();
-            let nf = normal3(&mut p.rng, fs);
-            let nt = normal3(&mut p.rng, ts);
+            let mut rng = p.noise.clone();
+            rng.set_stream(seq.wrapping_add(1));
+            let nf = normal3(&mut rng, fs);
+            let nt = normal3(&mut rng, ts);
             let raw = Wrench::from_parts(
                 truth.force + p.bias.force + p.drift.force + nf,
                 truth.torque + p.bias.torque + p.drift.torque + nt,

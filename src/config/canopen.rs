@@ -16,7 +16,15 @@
 //! every half of it); `eds` (the node's EDS or DCF, optional, a path
 //! relative to the config file that must exist — checked when the config
 //! was read from a file, see [`crate::config::load`]; text parsed from
-//! memory under a name that is no file is not checked). Drives add
+//! memory under a name that is no file is not checked). When the cell
+//! opens (`hotcell::cell::real`), the file is parsed (an error names the
+//! file, line and section) and each node of the backend is checked against
+//! it before it is configured: its identity (0x1000, 0x1018:01/02 against
+//! `[DeviceInfo] VendorNumber` / `ProductNumber` and the default of 0x1000)
+//! and every PDO mapping the driver writes (objects present, PDO-mappable,
+//! of the mapped length); a node that does not fit does not open, named
+//! with what it reported and what its EDS says. Without `eds` nothing is
+//! checked. Drives add
 //! `sync_period` (s, default 0.001). Node ids are 1 ..= 127 and unique
 //! per bus (the same `interface` or `port`) across the whole cell.
 
@@ -85,7 +93,8 @@ pub struct CanopenArmBackend {
     pub bitrate: u32,
     /// The drives' node ids, in joint order.
     pub node_ids: Vec<i64>,
-    /// The drives' EDS/DCF.
+    /// The drives' EDS/DCF (every drive of the backend is checked
+    /// against it at open).
     #[serde(default)]
     pub eds: Option<String>,
     /// SYNC period, s.
@@ -124,7 +133,8 @@ pub struct CanopenCobotBackend {
     pub wheel_node_ids: Vec<i64>,
     /// The cylinder drive's node id.
     pub cylinder_node_id: i64,
-    /// The drives' EDS/DCF.
+    /// The drives' EDS/DCF (every drive of the backend is checked
+    /// against it at open).
     #[serde(default)]
     pub eds: Option<String>,
     /// SYNC period, s.
@@ -157,7 +167,7 @@ pub struct CanopenProjectorBackend {
     pub bitrate: u32,
     /// The I/O node's id.
     pub node_id: i64,
-    /// The node's EDS/DCF.
+    /// The node's EDS/DCF (the node is checked against it at open).
     #[serde(default)]
     pub eds: Option<String>,
     /// Heartbeat consumer timeout, s.
@@ -355,6 +365,15 @@ impl CellConfig {
         })
     }
 
+    /// Where a canopen backend's `eds` is: relative to the config file's
+    /// directory (as [`crate::config::load`] checked it), or the path as
+    /// given when the config names no file.
+    #[must_use]
+    pub fn eds_path(&self, eds: &str) -> PathBuf {
+        self.base_dir()
+            .map_or_else(|| PathBuf::from(eds), |base| resolve(&base, eds))
+    }
+
     /// Checks every `canopen` backend and that no two nodes of one bus
     /// share an id.
     pub(super) fn check_canopen(&self) -> Result<(), ValueError> {
@@ -526,6 +545,20 @@ mod tests {
         assert_eq!(c.device("cobot-w3").unwrap().backend, BackendKind::Canopen);
         assert!(BackendKind::Canopen.is_real());
         assert_eq!(BackendKind::Canopen.to_string(), "canopen");
+    }
+
+    #[test]
+    fn eds_paths_resolve_against_the_config_file() {
+        let eds = "../can/eds/hotcell-cia402-drive.eds";
+        // `FILE` is a file (tests run in the package root): its directory.
+        let c = config::parse(REAL_CELL, FILE).unwrap();
+        let p = c.eds_path(eds);
+        assert_eq!(p, std::path::Path::new("config").join(eds));
+        assert!(p.is_file(), "{}", p.display());
+        assert_eq!(c.eds_path("/abs/x.eds"), std::path::Path::new("/abs/x.eds"));
+        // Text under a name that is no file: the path as given.
+        let c = config::parse(REAL_CELL, "no-such-dir/cell.toml").unwrap();
+        assert_eq!(c.eds_path(eds), std::path::Path::new(eds));
     }
 
     #[test]

@@ -1120,3 +1120,79 @@ fn the_shipped_operator_inputs() {
         }
     );
 }
+
+#[test]
+fn a_cobot_operator_input_needs_the_cobot_and_names_its_fields() {
+    use core::time::Duration;
+
+    use hotcell_controllers::cobot::master::CobotMasterConfig;
+
+    // Without a [cobot] (the base cell has none).
+    let e = err(&operator_input("hand", r#"{ kind = "cobot" }"#));
+    assert_at(&e, ConfigErrorKind::UnknownReference, oi_line(), 11);
+    assert!(e.to_string().contains("needs a [cobot]"), "{e}");
+    // On the reference cell: the fields over the defaults, listed with the
+    // cobot's backend.
+    let with = |backend: &str| {
+        format!("{SIM_CELL}\n[[operator_input]]\nname = \"hand\"\nbackend = {backend}\n")
+    };
+    let c = parse(
+        &with(r#"{ kind = "cobot", linear_full_scale = 0.2, deadband = 0.1, max_period = 0.01 }"#),
+        "test.toml",
+    )
+    .unwrap();
+    let d = c.device("hand").unwrap();
+    assert_eq!(
+        (d.class, d.backend),
+        (DeviceClass::OperatorInput, BackendKind::Sim)
+    );
+    let o = c.operator_input.last().unwrap().get_ref();
+    assert_eq!(
+        o.cobot_master_config().unwrap(),
+        Some(CobotMasterConfig {
+            linear_full_scale: 0.2,
+            deadband: 0.1,
+            max_period: Duration::from_millis(10),
+            ..CobotMasterConfig::default()
+        })
+    );
+    assert_eq!(
+        c.operator_input[0].get_ref().cobot_master_config().unwrap(),
+        None
+    );
+    for (backend, field) in [
+        (r#"{ kind = "cobot", deadband = 1.0 }"#, "`master.deadband`"),
+        (r#"{ kind = "cobot", deadband = -0.5 }"#, "`deadband`"),
+        (
+            r#"{ kind = "cobot", linear_full_scale = 0.0 }"#,
+            "`linear_full_scale`",
+        ),
+        (
+            r#"{ kind = "cobot", angular_full_scale = nan }"#,
+            "`angular_full_scale`",
+        ),
+        (r#"{ kind = "cobot", max_period = 0.0 }"#, "`max_period`"),
+        (r#"{ kind = "cobot", max_period = 1e300 }"#, "`max_period`"),
+    ] {
+        let e = err(&with(backend));
+        assert_eq!(e.kind(), ConfigErrorKind::InvalidValue, "{e}");
+        let m = e.to_string();
+        assert!(
+            m.contains("operator_input `hand`: cobot backend") && m.contains(field),
+            "{m}"
+        );
+    }
+    let e = err(&with(r#"{ kind = "cobot", rate = 1.0 }"#));
+    assert_eq!(e.kind(), ConfigErrorKind::UnknownField, "{e}");
+    // The cobot is the master of one input at most.
+    let two = with(r#"{ kind = "cobot" }"#)
+        + "[[operator_input]]\nname = \"hand2\"\nbackend = { kind = \"cobot\" }\n";
+    let e = err(&two);
+    assert!(e.to_string().contains("already the master"), "{e}");
+    // Without a handle sensor.
+    let no_handle = with(r#"{ kind = "cobot" }"#)
+        .replace("measures = \"cobot-handle\"", "measures = \"unloaded\"");
+    assert_ne!(no_handle, with(r#"{ kind = "cobot" }"#));
+    let e = err(&no_handle);
+    assert!(e.to_string().contains("cobot-handle"), "{e}");
+}

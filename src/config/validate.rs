@@ -31,6 +31,8 @@ use super::{
     ShapeKind, ToolConfig, ValueError,
 };
 use super::{EvdevDeviceMap, OperatorInputBackend, OperatorInputConfig};
+use core::time::Duration;
+use hotcell_controllers::cobot::master::CobotMasterConfig;
 
 /// How a number must be.
 #[derive(Clone, Copy)]
@@ -1188,6 +1190,7 @@ impl CellConfig {
         note(self.check_operator());
         for o in &self.operator_input {
             note(o.get_ref().check());
+            note(self.check_cobot_master(o));
         }
         for f in &self.fault {
             note(self.check_fault(f.get_ref()));
@@ -1350,6 +1353,47 @@ impl CellConfig {
                 DeviceClass::Arm,
             ),
         }
+    }
+
+    /// A `cobot` operator input needs the `[cobot]` and its handle sensor,
+    /// and owns them: at most one per cell.
+    fn check_cobot_master(&self, o: &Spanned<OperatorInputConfig>) -> Result<(), ValueError> {
+        let is_cobot = |o: &Spanned<OperatorInputConfig>| {
+            matches!(
+                o.get_ref().backend.get_ref(),
+                OperatorInputBackend::Cobot(_)
+            )
+        };
+        if !is_cobot(o) {
+            return Ok(());
+        }
+        let o = o.get_ref();
+        let owner = format!("operator_input `{}`: cobot backend", o.name());
+        let missing = |what: &str| {
+            Err(ValueError::new(
+                ConfigErrorKind::UnknownReference,
+                o.backend.span(),
+                format!("{owner} needs {what}"),
+            ))
+        };
+        if self.cobot.is_none() {
+            return missing("a [cobot]");
+        }
+        let handle = self
+            .force_sensor
+            .iter()
+            .any(|f| *f.get_ref().measures.get_ref() == MeasuresConfig::CobotHandle);
+        if !handle {
+            return missing("a force sensor with measures = \"cobot-handle\"");
+        }
+        let first = self.operator_input.iter().find(|x| is_cobot(x));
+        if first.is_some_and(|f| f.get_ref().name() != o.name()) {
+            return Err(ValueError::invalid(
+                o.backend.span(),
+                format!("{owner}: the cobot is already the master of another operator input"),
+            ));
+        }
+        Ok(())
     }
 
     fn check_operator(&self) -> Result<(), ValueError> {
@@ -1571,6 +1615,55 @@ impl OperatorInputConfig {
                 Ok(())
             }
             OperatorInputBackend::Evdev(_) => self.evdev_config().map(drop),
+            OperatorInputBackend::Cobot(_) => self.cobot_master_config().map(drop),
         }
+    }
+
+    /// The cobot master's mapping (`None` for another backend): the
+    /// backend's fields over [`CobotMasterConfig::default`].
+    ///
+    /// # Errors
+    /// [`ValueError`] at the backend naming the device and the field: a
+    /// full scale or period that is not positive, a deadband outside
+    /// `[0, 1)`.
+    pub fn cobot_master_config(&self) -> Result<Option<CobotMasterConfig>, ValueError> {
+        let OperatorInputBackend::Cobot(b) = self.backend.get_ref() else {
+            return Ok(None);
+        };
+        let span = self.backend.span();
+        let owner = format!("operator_input `{}`: cobot backend", self.name.get_ref());
+        let mut fields = Vec::new();
+        fields.extend(
+            b.linear_full_scale
+                .map(|v| ("linear_full_scale", v, Rule::Positive)),
+        );
+        fields.extend(
+            b.angular_full_scale
+                .map(|v| ("angular_full_scale", v, Rule::Positive)),
+        );
+        fields.extend(b.deadband.map(|v| ("deadband", v, Rule::NonNegative)));
+        fields.extend(b.max_period.map(|v| ("max_period", v, Rule::Positive)));
+        check_all(&span, &owner, &fields)?;
+        let d = CobotMasterConfig::default();
+        let max_period = match b.max_period {
+            None => d.max_period,
+            Some(v) => Duration::try_from_secs_f64(v).map_err(|_| {
+                ValueError::invalid(
+                    span.clone(),
+                    format!("{owner}: `max_period` = {v} is too long"),
+                )
+            })?,
+        };
+        let config = CobotMasterConfig {
+            linear_full_scale: b.linear_full_scale.unwrap_or(d.linear_full_scale),
+            angular_full_scale: b.angular_full_scale.unwrap_or(d.angular_full_scale),
+            deadband: b.deadband.unwrap_or(d.deadband),
+            first_period: d.first_period.min(max_period),
+            max_period,
+        };
+        config.validate().map_err(|e| {
+            ValueError::invalid(span, format!("{owner}: `{}` {}", e.field, e.reason))
+        })?;
+        Ok(Some(config))
     }
 }

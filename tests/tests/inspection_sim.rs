@@ -6,8 +6,9 @@
 //! The scene of the test's config copy has the pipe moved and turned away
 //! from where the sensor looks at start (its configured initial pan/tilt,
 //! the scan's start): the scan must search, find it and model it, the
-//! radius and axis within 3σ of the truth (plus the encoder's model
-//! error, as `tests/cli.rs` allows).
+//! radius and axis within 3σ of the truth (the σ it reports: the pan/tilt
+//! encoders' quantisation is in its covariance, the model fused over
+//! several views).
 
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
@@ -57,7 +58,7 @@ fn finds_and_models(pipe: &str) -> usize {
     );
     eprintln!(
         "start pan/tilt ({:.3}, {:.3}), found at ({:.3}, {:.3}) after {} views, {spent:.2} s simulated; \
-         r = {:.5} ± {:.5} m ({:+.2}σ, truth {:.3}), axis {:.2e} m off (σ {sp:.1e}), {angle:.2e} rad (σ {sd:.1e}), {} points",
+         r = {:.5} ± {:.5} m ({:+.2}σ, truth {:.3}), axis {:.2e} m off (σ {sp:.1e}, {:.2}σ), {angle:.2e} rad (σ {sd:.1e}, {:.2}σ), {} points, {} views fused",
         start.pan,
         start.tilt,
         r.pan_tilt.pan,
@@ -68,23 +69,36 @@ fn finds_and_models(pipe: &str) -> usize {
         (m.radius - truth.radius) / m.radius_sigma,
         truth.radius,
         across,
-        m.points_used
+        across / sp,
+        angle / sd,
+        m.points_used,
+        m.views
     );
     for v in &r.scan_views {
         eprintln!("  {v:?}");
     }
     assert_eq!(r.located_by, Locate::Scan);
     assert!((r.locate_seconds - spent).abs() < 1e-9);
-    // Encoder quantisation (8.976e-4 rad a count, half a count per axis)
-    // beyond the fit's σ, as in tests/cli.rs.
-    let q = 2f64.sqrt() * 0.5 * 8.976e-4;
     assert!(
         (m.radius - truth.radius).abs() <= 3.0 * m.radius_sigma,
         "radius"
     );
-    assert!(across <= 3.0 * sp + 1.2 * q, "axis off by {across} m");
-    assert!(angle <= 3.0 * sd + q, "axis tilted by {angle} rad");
+    assert!(across <= 3.0 * sp, "axis off by {across} m (σ {sp})");
+    assert!(angle <= 3.0 * sd, "axis tilted by {angle} rad (σ {sd})");
     assert!(m.points_used >= 80, "{} points", m.points_used);
+    // The find was verified against its re-measurement, and the model
+    // fuses the re-centred view with more views along the axis.
+    let finding = r
+        .scan_views
+        .iter()
+        .rev()
+        .find(|v| v.found && !v.rejected)
+        .unwrap();
+    assert!(
+        finding.verification.is_some_and(|d| d <= 20.5),
+        "{finding:?}"
+    );
+    assert!(m.views >= 3, "{} views fused", m.views);
     r.views_scanned
 }
 

@@ -27,8 +27,40 @@ use nalgebra::{Isometry3, Matrix3, Point3, Translation3, Unit, UnitQuaternion, V
 const CAMERA: &str = "sl-base-camera";
 const PROJECTOR: &str = "sl-base-projector";
 
+/// The reference pipe's scene pose in config/sim-cell.toml.
+const NOMINAL_POSE: &str =
+    "pose = { xyz = [0.65, 0.0, 0.35], rpy = [1.5707963267948966, 0.0, 0.0] }";
+
+/// The reference pipe moved by a few centimetres and turned by a few
+/// degrees about the vertical, from `seed` (a fixed hash, uniform in
+/// ±3 cm, ±5 cm, ±2 cm along x, y, z and ±0.05 rad): the sensor's aim, and
+/// with it the encoders' quantisation error, differs from seed to seed.
+fn jittered_pose(seed: u64) -> String {
+    let mut h = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ 0xD1B5_4A32_D192_ED03;
+    let mut next = || {
+        h ^= h >> 31;
+        h = h.wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        h ^= h >> 29;
+        (h >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0
+    };
+    let (dx, dy, dz, yaw) = (0.03 * next(), 0.05 * next(), 0.02 * next(), 0.05 * next());
+    format!(
+        "pose = {{ xyz = [{}, {}, {}], rpy = [1.5707963267948966, 0.0, {}] }}",
+        0.65 + dx,
+        dy,
+        0.35 + dz,
+        yaw
+    )
+}
+
 fn cell(seed: u64) -> (config::CellConfig, SimCellHandle) {
+    cell_with_pipe(seed, NOMINAL_POSE)
+}
+
+fn cell_with_pipe(seed: u64, pipe_pose: &str) -> (config::CellConfig, SimCellHandle) {
     let text = std::fs::read_to_string(config_path("sim-cell.toml")).unwrap();
+    assert!(text.contains(NOMINAL_POSE));
+    let text = text.replace(NOMINAL_POSE, pipe_pose);
     let text: String = text
         .lines()
         .map(|l| {
@@ -48,8 +80,20 @@ fn cell(seed: u64) -> (config::CellConfig, SimCellHandle) {
 #[derive(Clone, Copy, Debug)]
 enum Pose {
     /// Where config/sim-cell.toml puts it, the sensor aimed at it
-    /// (`hotcell measure --aim`).
+    /// (`hotcell measure --aim`); scored through the camera's actual pose
+    /// (perception's own error: the chain's uncertainty taken out of the
+    /// reported covariance).
     Configured,
+    /// Near where config/sim-cell.toml puts it (moved and turned a little
+    /// per seed, [`jittered_pose`]), the sensor aimed at it, scored in the
+    /// robot base frame against the configured pose: the encoders'
+    /// quantisation in base_from_cam is part of the error, and of the
+    /// reported covariance.
+    Base,
+    /// As `Base`, located by the scan (`hotcell measure`): the find
+    /// verified, the model fused over the re-centred view and more views
+    /// along the axis.
+    Scanned,
     /// Where config/sim-cell.toml puts it, seen from the sensor's start
     /// pose (not aimed: the pipe about 1 m deep, its far silhouette at
     /// grazing incidence), the correspondence window centred on it.
@@ -68,13 +112,28 @@ fn normalised_errors(pose: Pose, trials: u64) -> [f64; 3] {
     let (mut used, mut triangulated) = (0, 0);
     let mut worst: Vec<(f64, u64)> = Vec::new();
     for seed in 0..trials {
-        let (cfg, handle) = cell(1000 + seed);
+        let (cfg, handle) = if matches!(pose, Pose::Base | Pose::Scanned) {
+            cell_with_pipe(1000 + seed, &jittered_pose(seed))
+        } else {
+            cell(1000 + seed)
+        };
         let sim = handle.sim();
         let radius = sim.with_scene(|s| match s.primitive("pipe").unwrap().shape {
             Shape::Cylinder { radius, .. } => radius,
             _ => panic!("the reference pipe is a cylinder"),
         });
         let (m, base_from_pipe, base_from_cam) = match pose {
+            // The same, scored against the configured pipe in the robot
+            // base frame: nothing of the simulator's truth but the scene.
+            Pose::Base | Pose::Scanned => {
+                let pm = if matches!(pose, Pose::Base) {
+                    aim_and_measure_pipe(&cfg, &handle, Some("sl-base")).unwrap()
+                } else {
+                    hotcell::measure::measure_pipe(&cfg, &handle, Some("sl-base")).unwrap()
+                };
+                let base_from_pipe = pm.configured.as_ref().unwrap().base_from_pipe;
+                (pm.measurement, base_from_pipe, pm.base_from_cam)
+            }
             // `hotcell measure --aim`: the sensor aimed at the configured
             // pipe through its pan/tilt unit, reported in the robot base.
             Pose::Configured => {
@@ -86,7 +145,21 @@ fn normalised_errors(pose: Pose, trials: u64) -> [f64; 3] {
                     * world_from_cam.inverse()
                     * pm.world_from_base
                     * pm.configured.as_ref().unwrap().base_from_pipe;
-                (pm.measurement, base_from_pipe, pm.base_from_cam)
+                // The covariance without the chain's part: perception's own.
+                let mut own = pm.measurement;
+                let cov = hotcell_controllers::perception::fuse::base_covariance(
+                    &own.camera_fit,
+                    &pm.base_from_cam,
+                    &nalgebra::Matrix6::zeros(),
+                    &own.base_from_cylinder,
+                );
+                let (cp, cd) = hotcell_controllers::perception::fuse::axis_covariances(
+                    &own.base_from_cylinder,
+                    &cov,
+                );
+                own.axis_point_covariance = cp;
+                own.axis_dir_covariance = cd;
+                (own, base_from_pipe, pm.base_from_cam)
             }
             Pose::StandOff | Pose::StartView => {
                 let world_from_cam = sim.optical_pose(CAMERA).unwrap();
@@ -213,10 +286,14 @@ fn normalised_errors(pose: Pose, trials: u64) -> [f64; 3] {
 }
 
 fn check(pose: Pose) {
-    let z = normalised_errors(pose, 60);
+    check_within(pose, 60, (0.7, 1.4));
+}
+
+fn check_within(pose: Pose, trials: u64, window: (f64, f64)) {
+    let z = normalised_errors(pose, trials);
     for (name, z) in ["radius", "axis position", "axis direction"].iter().zip(z) {
         assert!(
-            (0.7..=1.4).contains(&z),
+            (window.0..=window.1).contains(&z),
             "{pose:?}: {name}: RMS normalised error {z}"
         );
     }
@@ -235,4 +312,29 @@ fn reported_sigmas_match_the_actual_errors_from_the_start_view() {
 #[test]
 fn reported_sigmas_match_the_actual_errors_at_the_stand_off() {
     check(Pose::StandOff);
+}
+
+/// The measurement in the robot base frame, the chain's uncertainty (the
+/// pan/tilt encoders' quantisation, σ = count/√12 per axis, through the
+/// head's kinematics) in its covariance: over 60 seeds, each with the pipe
+/// a little elsewhere (so the aim and its quantisation error differ), the
+/// normalised errors have unit RMS within 0.8–1.25.
+#[test]
+fn reported_sigmas_match_the_actual_errors_in_the_base_frame() {
+    check_within(Pose::Base, 60, (0.8, 1.25));
+}
+
+/// The scanned model (`hotcell measure`: found, verified, re-centred and
+/// fused over five views of four frames each), in the robot base frame,
+/// over 40 seeds of the pipe a little elsewhere: the axis position and
+/// direction errors have unit RMS in their reported σ within 0.8–1.25.
+/// The radius is fused to σ ≈ 0.035 mm, where a systematic error of the
+/// fit common to every view (≈ −0.05 mm on the Ø 0.30 m pipe, 0.2 of a
+/// single view's σ) shows: its RMS is ≈ 1.6 of σ, held below 2.
+#[test]
+fn reported_sigmas_of_the_scanned_model_in_the_base_frame() {
+    let [zr, zp, zd] = normalised_errors(Pose::Scanned, 40);
+    assert!((0.8..=1.25).contains(&zp), "axis position {zp}");
+    assert!((0.8..=1.25).contains(&zd), "axis direction {zd}");
+    assert!((0.8..=2.0).contains(&zr), "radius {zr}");
 }

@@ -169,7 +169,7 @@ fn selftest_passes_on_the_reference_cell() {
     let handle = reference(None);
     let reports = hotcell::selftest::run_sim(&handle);
     let table = hotcell::selftest::render(&reports);
-    assert_eq!(reports.len(), 25, "{table}");
+    assert_eq!(reports.len(), 26, "{table}");
     assert!(reports.iter().all(|r| r.passed()), "{table}");
     // It left the cobot locked and the arm disabled.
     let truth = handle.sim().cobot_truth().unwrap();

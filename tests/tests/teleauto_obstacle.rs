@@ -5,17 +5,23 @@
 //! straight line from the arm's start pose to the cut's start.
 //!
 //! The obstacle points come from perception: the structured-light
-//! measurement of the pipe (`hotcell::measure::aim_and_measure_pipe`, the sensor
-//! aimed at the nominal pipe) supplies the fitted cylinder and its range
-//! points; the range map is completed by ray casting the simulator's scene
-//! through the same camera at its measured pose (an idealised range
-//! sensor: one ray every 8 px over the camera's image, each hit kept when
-//! the projector sees it too, with the structured-light depth noise model
-//! `σ_z = z² σ_px / (f b)` as its covariance along the ray). The obstacle
-//! agent (`agents::obstacle_points`) keeps the points the fitted cylinder
-//! does not explain; they go to the controller in the world frame through
-//! `CutParams::obstacles`. The cut's pipe model is the perceived one
-//! (`PerceivedPipe`, on the cut's own cell with the bracket in it).
+//! measurement of the pipe the cut's model comes from (the config's
+//! `[inspection] perceived_pipe`: the scan, `hotcell::measure::measure_pipe`,
+//! or the sensor aimed at the nominal pipe) supplies the fitted cylinder
+//! and its range points near it (within a third of an alias's depth step of
+//! the fitted surface: the rest of a range map matched in the pipe's
+//! working range may be surfaces outside it aliased into it); the range map
+//! is completed by ray casting the simulator's scene through the same
+//! camera at its measured pose (an idealised range sensor: one ray every
+//! 8 px over the camera's image, each hit kept when the projector sees it
+//! too, with the structured-light depth noise model `σ_z = z² σ_px / (f b)`
+//! as its covariance along the ray). The obstacle agent
+//! (`agents::obstacle_points`) keeps the points the fitted cylinder does
+//! not explain, beyond a margin of its surface (the pipe's own spots,
+//! biased off the surface at its silhouette, are not obstacles); they go to
+//! the controller in the world frame through `CutParams::obstacles`. The
+//! cut's pipe model is the perceived one (`PerceivedPipe`, on the cut's own
+//! cell with the bracket in it).
 //!
 //! The tool's clearance is the blade's: the sphere of the blade radius
 //! about the blade centre (ground truth) against the box's exact signed
@@ -47,9 +53,13 @@ reflectance = 0.5
 /// The sensor's baseline (sl-base), m, and disparity noise, px, of the
 /// idealised range map's depth noise.
 const BASELINE: f64 = 0.12;
+/// The projected grid's pitch (40 px at 1400 px focal length), rad.
+const PITCH: f64 = 40.0 / 1400.0;
 const SIGMA_PX: f64 = 0.2;
 /// The obstacle agent's gate, σ.
 const GATE: f64 = 3.0;
+/// The obstacle agent's margin about the fitted surface, m.
+const PIPE_MARGIN: f64 = 0.01;
 
 fn scenario() -> CellConfig {
     let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../config/sim-cell.toml");
@@ -71,12 +81,32 @@ struct Perceived {
     near_pipe: Vec<Point3<f64>>,
     /// The sensor used.
     sensor: String,
+    /// How the pipe was located.
+    located_by: hotcell::measure::Locate,
 }
 
-fn perceive(config: &CellConfig) -> Perceived {
+/// The measurement the cut's perceived model comes from
+/// (`PerceivedPipe`'s choice).
+fn measure(
+    config: &CellConfig,
+    handle: &hotcell::cell::SimCellHandle,
+) -> hotcell::measure::PipeMeasurement {
+    let aim = config
+        .inspection
+        .as_ref()
+        .and_then(|i| i.get_ref().perceived_pipe)
+        == Some(config::PerceivedPipeLocate::Aim);
+    if aim {
+        hotcell::measure::aim_and_measure_pipe(config, handle, None).unwrap()
+    } else {
+        hotcell::measure::measure_pipe(config, handle, None).unwrap()
+    }
+}
+
+fn perceive(config: &CellConfig, margin: f64) -> Perceived {
     let handle = build_sim(config).unwrap();
     let sim = handle.sim();
-    let r = hotcell::measure::aim_and_measure_pipe(config, &handle, None).unwrap();
+    let r = measure(config, &handle);
     let k = r.intrinsics;
     let world_from_cam = sim.optical_pose(&r.camera).unwrap();
     let projector = sim.optical_pose(&r.projector).unwrap().translation.vector;
@@ -105,9 +135,21 @@ fn perceive(config: &CellConfig) -> Perceived {
         }
     }
     let mut m = r.measurement.clone();
+    // The structured-light points are matched in the pipe's working range
+    // (one disparity pitch wide): a surface outside it aliases into it by
+    // a whole pitch, a depth step of z² · pitch / b (≈ 0.15 m at 0.8 m) —
+    // the floor behind the pipe reappears as a phantom patch 0.1 m above
+    // it. Only the points within a third of that step of the fitted
+    // surface are unambiguous (the pipe, its silhouette's biased spots
+    // included); the rest of the range map is the ray-cast one.
+    let cyl = m.camera_fit.cylinder;
+    m.points.retain(|p| {
+        let step = p.point.z * p.point.z * PITCH / BASELINE;
+        cyl.residual(&p.point).abs() < step / 3.0
+    });
     let n_cast = cast.len();
     m.points.extend(cast);
-    let base = agents::obstacle_points(&m, &r.base_from_cam, GATE);
+    let base = agents::obstacle_points(&m, &r.base_from_cam, GATE, margin);
     let world: Vec<Point3<f64>> = base.iter().map(|p| r.world_from_base * p).collect();
     let (on_bracket, near_pipe) = sim.with_scene(|s| {
         let near = |name: &str, p: &Point3<f64>, tol: f64| {
@@ -130,6 +172,7 @@ fn perceive(config: &CellConfig) -> Perceived {
         on_bracket,
         near_pipe,
         sensor: r.sensor,
+        located_by: r.located_by,
     }
 }
 
@@ -176,7 +219,7 @@ fn far_obstacles_leave_the_cut_unchanged() {
         "/../config/sim-cell.toml"
     ))
     .unwrap();
-    let seen = perceive(&config);
+    let seen = perceive(&config, PIPE_MARGIN);
     eprintln!("reference cell: {} obstacle points", seen.world.len());
     assert!(!seen.world.is_empty());
     let plain = run_cut(
@@ -199,10 +242,11 @@ fn far_obstacles_leave_the_cut_unchanged() {
 #[test]
 fn move_to_goal_bends_around_a_perceived_obstacle() {
     let config = scenario();
-    let seen = perceive(&config);
+    let seen = perceive(&config, PIPE_MARGIN);
     eprintln!(
-        "perception ({}): {} range points cast, {} obstacle points, {} on the bracket, {} within 5 mm of the pipe",
+        "perception ({}, {}): {} range points cast, {} obstacle points, {} on the bracket, {} within 5 mm of the pipe",
         seen.sensor,
+        seen.located_by.as_str(),
         seen.cast,
         seen.world.len(),
         seen.on_bracket,
@@ -241,19 +285,8 @@ fn move_to_goal_bends_around_a_perceived_obstacle() {
         c_on * 1e3,
         on.metrics
     );
-    // The pipe points the agent flags (grazing silhouette points, where the
-    // fit's error exceeds their noise along the normal) are all out of
-    // avoid_obstacle's reach of the cut.
-    let near_cut = seen
-        .near_pipe
-        .iter()
-        .map(|p| (p.coords - on.ideal.point(0.0)).norm() - blade)
-        .fold(f64::INFINITY, f64::min);
-    eprintln!(
-        "nearest false obstacle on the pipe: {:.0} mm from the tool at the cut's start",
-        near_cut * 1e3
-    );
-    assert!(near_cut > TeleautoConfig::default().avoid_s);
+    // No point of the pipe itself reaches avoid_obstacle (the margin).
+    assert!(seen.near_pipe.is_empty(), "{:?}", seen.near_pipe);
     // Without avoidance the straight move goes through the box.
     assert!(c_off < 0.0, "{c_off}");
     // With it the blade keeps at least the safety radius.
@@ -273,4 +306,52 @@ fn move_to_goal_bends_around_a_perceived_obstacle() {
     assert_eq!((m.jams, m.recoveries), (0, 0));
     assert!(m.path_rms_mm <= 1.0, "{}", m.path_rms_mm);
     assert!(m.orientation_err_deg <= 1.0, "{}", m.orientation_err_deg);
+}
+
+/// The pipe's own range points are not obstacles: without the margin the
+/// agent flags spots of the pipe (clipped at its silhouette, biased off
+/// the fitted surface by millimetres, many of their σ); with it, none
+/// within 5 mm of the pipe reaches avoid_obstacle, and the bracket is
+/// still seen whole.
+#[test]
+fn the_pipes_own_points_are_not_obstacles() {
+    let config = scenario();
+    let bare = perceive(&config, 0.0);
+    let seen = perceive(&config, PIPE_MARGIN);
+    let run = run_cut(
+        &config,
+        Driver::Teleautonomy,
+        &CutParams::default(),
+        &ground_truth(),
+    )
+    .unwrap();
+    let reach = TeleautoConfig::default().avoid_s + blade_radius(&config);
+    let length = run.ideal.length();
+    // The nearest distance of `points` to the ideal path of the blade's
+    // centre (sampled).
+    let nearest = |points: &[Point3<f64>]| {
+        points
+            .iter()
+            .map(|p| {
+                (0..=200)
+                    .map(|i| (p.coords - run.ideal.point(length * f64::from(i) / 200.0)).norm())
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    let (d_bare, d_seen) = (nearest(&bare.near_pipe), nearest(&seen.near_pipe));
+    eprintln!(
+        "{}: without the margin {} obstacle points within 5 mm of the pipe, nearest {:.0} mm from the path \
+         (avoid_obstacle's reach of the blade centre {:.0} mm); with it {} ({} obstacle points, {} on the bracket)",
+        bare.located_by.as_str(),
+        bare.near_pipe.len(),
+        d_bare * 1e3,
+        reach * 1e3,
+        seen.near_pipe.len(),
+        seen.world.len(),
+        seen.on_bracket
+    );
+    assert!(!bare.near_pipe.is_empty());
+    assert!(seen.near_pipe.is_empty() && d_seen.is_infinite());
+    assert!(seen.on_bracket >= 20 && seen.on_bracket == bare.on_bracket);
 }

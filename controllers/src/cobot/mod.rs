@@ -20,6 +20,10 @@
 //!   admittance (a mass–damper living on the surface), and with no intent
 //!   the guidance asks for nothing (the wheels lock; the cobot never moves
 //!   by itself).
+//! - [`master::CobotMaster`]: the cobot in free mode read as a 6-DOF
+//!   master input device (an `OperatorInput`): each read is one tick, and
+//!   the handle's velocity is the master command (velocity mapping, see
+//!   [`master`]).
 //!
 //! # Pose estimate
 //!
@@ -51,6 +55,7 @@
 pub mod admittance;
 pub mod fixtures;
 pub mod guidance;
+pub mod master;
 pub mod steering;
 pub mod surface;
 pub mod teleop;

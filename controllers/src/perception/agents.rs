@@ -9,7 +9,9 @@
 //!   (close_range_docking, align_tool);
 //! - [`obstacle_points`]: the range points the fitted cylinder does not
 //!   explain, beyond `k σ` of their own noise along the surface normal
-//!   (mid_range_tracking bends around them).
+//!   and beyond a margin of its surface (mid_range_tracking bends around
+//!   them; the pipe itself, its silhouette's biased spots included, is not
+//!   an obstacle).
 
 use nalgebra::{Isometry3, Point3, Unit, Vector3};
 
@@ -72,24 +74,35 @@ pub fn surface_normal(m: &CylinderMeasurement, target: &Point3<f64>) -> Option<U
 
 /// The obstacle agent: the range points of `m` whose distance from the
 /// fitted surface exceeds `k` times their standard deviation along the
-/// surface normal (`σ_n² = nᵀ Σ n`), in the base frame (`base_from_cam`,
-/// the chain the measurement used). A point with a degenerate covariance
-/// counts as an obstacle when it is off the surface by more than 1 µm.
+/// surface normal (`σ_n² = nᵀ Σ n`) and `margin` (m), in the base frame
+/// (`base_from_cam`, the chain the measurement used). Points within
+/// `margin` of the surface are the modelled pipe's own (a spot clipped at
+/// the silhouette is biased off the surface by millimetres, many of its σ):
+/// the tool cuts that surface, and avoiding it would bend the cut. A point
+/// with a degenerate covariance counts as an obstacle when it is off the
+/// surface by more than 1 µm and the margin. A non-finite `k` or `margin`
+/// reports nothing.
 #[must_use]
 pub fn obstacle_points(
     m: &CylinderMeasurement,
     base_from_cam: &Isometry3<f64>,
     k: f64,
+    margin: f64,
 ) -> Vec<Point3<f64>> {
     let c = &m.camera_fit.cylinder;
     let k = if k.is_finite() { k.max(0.0) } else { f64::MAX };
+    let margin = if margin.is_finite() {
+        margin.max(0.0)
+    } else {
+        f64::MAX
+    };
     m.points
         .iter()
         .filter(|p| {
             let n = c.normal_at(&p.point);
             let sigma = (n.dot(&(p.covariance * n))).max(0.0).sqrt();
             let r = c.residual(&p.point).abs();
-            r.is_finite() && r > (k * sigma).max(1e-6)
+            r.is_finite() && r > (k * sigma).max(1e-6).max(margin)
         })
         .map(|p| base_from_cam * p.point)
         .collect()
@@ -147,7 +160,13 @@ mod tests {
             normalized_rms: 1.0,
             iterations: 3,
         };
-        to_base(fit, points, base_from_cam, Diagnostics::default())
+        to_base(
+            fit,
+            points,
+            base_from_cam,
+            &nalgebra::Matrix6::zeros(),
+            Diagnostics::default(),
+        )
     }
 
     fn base_from_cam() -> Isometry3<f64> {
@@ -224,19 +243,27 @@ mod tests {
             Point3::new(0.04, 0.0, 0.7 - 0.5 * SIGMA),
         ];
         let m = measurement(&b, &extra);
-        let obstacles = obstacle_points(&m, &b, 3.0);
+        let obstacles = obstacle_points(&m, &b, 3.0, 0.0);
         assert_eq!(obstacles.len(), 2);
         assert_relative_eq!(obstacles[0], b * extra[0], epsilon = 1e-12);
         assert_relative_eq!(obstacles[1], b * extra[1], epsilon = 1e-12);
         // A gate wider than the 10σ point leaves only the 30σ one.
-        assert_eq!(obstacle_points(&m, &b, 20.0).len(), 1);
+        assert_eq!(obstacle_points(&m, &b, 20.0, 0.0).len(), 1);
         // A non-finite gate reports nothing, never everything.
-        assert!(obstacle_points(&m, &b, f64::NAN).is_empty());
+        assert!(obstacle_points(&m, &b, f64::NAN, 0.0).is_empty());
         // A degenerate covariance: only points off the surface.
         let mut flat = measurement(&b, &extra);
         for p in &mut flat.points {
             p.covariance = Matrix3::zeros();
         }
-        assert_eq!(obstacle_points(&flat, &b, 3.0).len(), 3);
+        assert_eq!(obstacle_points(&flat, &b, 3.0, 0.0).len(), 3);
+        // A 2 mm margin about the surface: the 1 mm point is the pipe's
+        // own, the 3 mm one (30σ) still an obstacle; a non-finite margin
+        // reports nothing.
+        let obstacles = obstacle_points(&m, &b, 3.0, 2e-3);
+        assert_eq!(obstacles.len(), 1);
+        assert_relative_eq!(obstacles[0], b * extra[0], epsilon = 1e-12);
+        assert!(obstacle_points(&m, &b, 3.0, f64::NAN).is_empty());
+        assert_eq!(obstacle_points(&flat, &b, 3.0, 2e-3).len(), 1);
     }
 }

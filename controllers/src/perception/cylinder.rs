@@ -113,7 +113,7 @@ impl Cylinder {
     }
 
     /// The cylinder moved by the local parameters `d`.
-    fn retract(&self, d: &Vector5<f64>, e1: &Vector3<f64>, e2: &Vector3<f64>) -> Self {
+    pub(crate) fn retract(&self, d: &Vector5<f64>, e1: &Vector3<f64>, e2: &Vector3<f64>) -> Self {
         let a = self.axis_dir.into_inner() + e1 * d[2] + e2 * d[3];
         Self {
             axis_point: self.axis_point + e1 * d[0] + e2 * d[1],

@@ -27,7 +27,11 @@
 //!
 //! [`Perception::measure`] chains them into a [`CylinderMeasurement`] in the
 //! robot base frame (`base_from_cam` is the paper's B1toC1 chain, composed
-//! by the caller from the arm's forward kinematics and the calibrations).
+//! by the caller from the arm's forward kinematics and the calibrations);
+//! [`Perception::measure_in_chain`] also takes the chain's covariance (a
+//! pan/tilt unit's encoder quantisation), which [`fuse`] carries into the
+//! base-frame covariance, and [`fuse::fuse`] combines several views'
+//! models.
 //!
 //! # Why the image work is done directly on the HAL frame
 //! The issue names OpenCV for the image work. Detection here is written
@@ -45,6 +49,7 @@ pub mod correspond;
 pub mod cylinder;
 pub mod detect;
 pub mod extrinsic;
+pub mod fuse;
 pub mod grid;
 pub mod handeye;
 mod lm;
@@ -55,7 +60,7 @@ pub mod triangulate;
 use hotcell_hal::camera::{CameraIntrinsics, Frame};
 use hotcell_hal::projector::BeamPattern;
 use hotcell_hal::{Error as HalError, ErrorKind};
-use nalgebra::{Isometry3, Matrix3, Matrix5, Point3, Translation3, Unit, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Matrix3, Matrix5, Matrix6, Point3, Unit, Vector3};
 
 use correspond::{CorrespondenceConfig, CorrespondenceStats};
 use cylinder::{CylinderConfig, CylinderFit};
@@ -256,6 +261,16 @@ pub struct CylinderMeasurement {
     pub axis_point_covariance: Matrix3<f64>,
     /// Covariance of `axis_dir`, base frame, rad² (rank 2).
     pub axis_dir_covariance: Matrix3<f64>,
+    /// The joint covariance of the local parameters `(u, v, α, β, r)` at
+    /// `base_from_cylinder` ([`fuse`]), the chain's uncertainty included;
+    /// the two blocks above are its position and direction parts.
+    pub covariance: Matrix5<f64>,
+    /// The covariance of the chain's right perturbation `(t, ω)` (camera
+    /// frame, m and rad) the measurement was handed (zero: taken as exact).
+    pub chain_covariance: Matrix6<f64>,
+    /// How many views the model combines (1: one view's fit; more:
+    /// [`fuse::fuse`]).
+    pub views: usize,
     /// Length of the axis the points cover, m.
     pub extent: f64,
     /// The fit in the camera frame (local parameters and their covariance);
@@ -297,7 +312,9 @@ impl Perception {
     /// One structured-light measurement of a cylinder: detect the dots in
     /// `frame` (taken by a camera with `intrinsics`), match them to
     /// `pattern`'s dots (the projector at `cam_from_projector`), triangulate
-    /// and fit, and report the cylinder in the frame of `base_from_cam`.
+    /// and fit, and report the cylinder in the frame of `base_from_cam`
+    /// (taken as exact: [`Perception::measure_in_chain`] with a zero chain
+    /// covariance).
     ///
     /// # Errors
     /// [`PerceptionError`] from any stage: an unreadable frame, non-finite
@@ -311,7 +328,36 @@ impl Perception {
         cam_from_projector: &Isometry3<f64>,
         base_from_cam: &Isometry3<f64>,
     ) -> Result<CylinderMeasurement, PerceptionError> {
+        self.measure_in_chain(
+            frame,
+            intrinsics,
+            pattern,
+            cam_from_projector,
+            base_from_cam,
+            &Matrix6::zeros(),
+        )
+    }
+
+    /// As [`Perception::measure`], with the chain `base_from_cam` known up
+    /// to a right perturbation `(t, ω)` (camera frame) of covariance
+    /// `chain` (e.g. a pan/tilt unit's encoder quantisation,
+    /// `scan::SensorGeometry::chain_covariance`): the base-frame covariances
+    /// include it ([`fuse::base_covariance`]).
+    ///
+    /// # Errors
+    /// As [`Perception::measure`]; [`PerceptionError::NonFinite`] for a
+    /// non-finite `chain`.
+    pub fn measure_in_chain(
+        &mut self,
+        frame: &Frame<'_>,
+        intrinsics: &CameraIntrinsics,
+        pattern: &BeamPattern,
+        cam_from_projector: &Isometry3<f64>,
+        base_from_cam: &Isometry3<f64>,
+        chain: &Matrix6<f64>,
+    ) -> Result<CylinderMeasurement, PerceptionError> {
         check_pose(base_from_cam, "base_from_cam")?;
+        check_chain(chain)?;
         let mut diag = Diagnostics::default();
         let detections = self.detector.detect(frame, intrinsics)?;
         let observations = triangulate::observe(detections, intrinsics)?;
@@ -337,15 +383,28 @@ impl Perception {
         diag.inliers = fit.inliers.len();
         diag.normalized_rms = fit.normalized_rms;
         diag.iterations = fit.iterations;
-        Ok(to_base(fit, points, base_from_cam, diag))
+        Ok(to_base(fit, points, base_from_cam, chain, diag))
     }
 }
 
-/// Expresses a camera-frame fit in the base frame.
-fn to_base(
+/// Refuses a non-finite chain covariance.
+pub(crate) fn check_chain(chain: &Matrix6<f64>) -> Result<(), PerceptionError> {
+    if chain.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(PerceptionError::NonFinite {
+            what: "chain covariance",
+        })
+    }
+}
+
+/// Expresses a camera-frame fit in the base frame through `base_from_cam`,
+/// whose right perturbation has covariance `chain` (camera frame).
+pub(crate) fn to_base(
     fit: CylinderFit,
     points: Vec<RangePoint>,
     base_from_cam: &Isometry3<f64>,
+    chain: &Matrix6<f64>,
     diagnostics: Diagnostics,
 ) -> CylinderMeasurement {
     let c = &fit.cylinder;
@@ -353,33 +412,21 @@ fn to_base(
     let origin_cam = c.axis_point + c.axis_dir.into_inner() * mid;
     let axis_point = base_from_cam * origin_cam;
     let axis_dir = Unit::new_normalize(base_from_cam.rotation * c.axis_dir.into_inner());
-    let (e1, e2) = c.basis();
-    let basis = nalgebra::Matrix3x2::from_columns(&[e1, e2]);
-    let r = base_from_cam.rotation.to_rotation_matrix().into_inner();
-    let cov: Matrix5<f64> = fit.covariance;
-    // The position along the axis moved by `mid`: the tilt parameters move
-    // the point across the axis by mid × (α, β).
-    let mut jp = nalgebra::Matrix2x5::<f64>::zeros();
-    jp[(0, 0)] = 1.0;
-    jp[(1, 1)] = 1.0;
-    jp[(0, 2)] = mid;
-    jp[(1, 3)] = mid;
-    let cov_uv = jp * cov * jp.transpose();
-    let cov_ab = cov.fixed_view::<2, 2>(2, 2).into_owned();
-    let axis_point_covariance = r * basis * cov_uv * basis.transpose() * r.transpose();
-    let axis_dir_covariance = r * basis * cov_ab * basis.transpose() * r.transpose();
-    let rotation =
-        UnitQuaternion::rotation_between(&Vector3::z(), &axis_dir).unwrap_or_else(|| {
-            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), core::f64::consts::PI)
-        });
+    let base_from_cylinder = fuse::cylinder_frame(&axis_point, &axis_dir);
+    let covariance = fuse::base_covariance(&fit, base_from_cam, chain, &base_from_cylinder);
+    let (axis_point_covariance, axis_dir_covariance) =
+        fuse::axis_covariances(&base_from_cylinder, &covariance);
     CylinderMeasurement {
-        base_from_cylinder: Isometry3::from_parts(Translation3::from(axis_point.coords), rotation),
+        base_from_cylinder,
         axis_point,
         axis_dir,
         radius: c.radius,
-        radius_sigma: fit.radius_sigma(),
+        radius_sigma: covariance[(4, 4)].max(0.0).sqrt(),
         axis_point_covariance,
         axis_dir_covariance,
+        covariance,
+        chain_covariance: *chain,
+        views: 1,
         extent: fit.extent[1] - fit.extent[0],
         points_used: fit.inliers.len(),
         camera_fit: fit,

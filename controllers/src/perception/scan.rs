@@ -13,7 +13,10 @@
 //! 2. **View.** Move, wait until the unit reports it has settled at the
 //!    target, projector on, wait [`InspectionConfig::capture_delay`] (a
 //!    frame exposed with the projector on), grab, projector off. The
-//!    chain `base_from_cam` uses the unit's *measured* angles.
+//!    chain `base_from_cam` uses the unit's *measured* angles, known to
+//!    [`SensorGeometry::angle_sigma`] (an encoder's quantisation): each
+//!    view's model carries that uncertainty through the head's kinematics
+//!    ([`SensorGeometry::chain_covariance`], [`fuse::base_covariance`]).
 //! 3. **Depth unknown.** The pipe's depth is unknown, and a dot grid is
 //!    unambiguous only over a depth window whose disparity spread is below
 //!    one pitch ([`CorrespondenceConfig::unambiguous_range`]). The
@@ -30,15 +33,31 @@
 //!    most [`InspectionConfig::max_normalized_rms`] (1.2) and its radius lies in
 //!    [`InspectionConfig::radius_range`]. Nothing of the pipe's pose is
 //!    used: only the search region and the expected radius range.
-//! 5. **Modelled.** The unit is re-centred on the fitted pipe: the
+//! 5. **Verified.** The unit is re-centred on the fitted pipe: the
 //!    head's x axis at the axis point nearest the head, within the extent
 //!    seen (where the surface faces the sensor, its depth spread
 //!    smallest); the working range is set on the fitted cylinder's
 //!    predicted visible surface (centred in inverse depth, as `hotcell
-//!    measure` plans it) and the pipe measured again; repeated while the
-//!    aim moves by more than [`InspectionConfig::recentre_tolerance`], at
-//!    most [`InspectionConfig::recentre_views`] times. The last plausible
-//!    measurement is the result, handed to the perceptual agent
+//!    measure` plans it) and the pipe measured again
+//!    ([`InspectionConfig::final_frames`] frames fitted together);
+//!    repeated while the aim moves by more than
+//!    [`InspectionConfig::recentre_tolerance`], at most
+//!    [`InspectionConfig::recentre_views`] times. The re-measured model
+//!    must agree with the found one within their covariances (the squared
+//!    Mahalanobis distance of their five parameters,
+//!    [`fuse::disagreement`], at most [`InspectionConfig::verify_gate`]);
+//!    otherwise — or when no re-measurement is plausible — the find is
+//!    rejected ([`ViewRecord::rejected`]) and the scan resumes at the next
+//!    view.
+//! 6. **Modelled.** [`InspectionConfig::fusion_views`] more views aimed
+//!    along the axis (up to ± [`InspectionConfig::fusion_spread`] of the
+//!    extent seen), each measured as the re-centred one; the views that
+//!    agree with the model so far (the same gate) are fused with the
+//!    re-centred view's by information weighting ([`fuse::fuse`]): their
+//!    encoder errors and pixel noise are independent, so the chain's error
+//!    that dominates one view averages down. The unit returns to the
+//!    re-centred view, whose frame, chain and range map the result
+//!    carries; the model is handed to the perceptual agent
 //!    [`agents::pipe_model`].
 //!
 //! Errors: the whole pattern without a plausible cylinder is
@@ -51,12 +70,15 @@ use hotcell_hal::camera::{CameraCalibration, CameraIntrinsics, OwnedFrame};
 use hotcell_hal::pantilt::{PanTilt, PanTiltLimits, PanTiltPair};
 use hotcell_hal::projector::{BeamPattern, Projector};
 use hotcell_hal::{Bounds, ErrorKind, Timestamp};
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{
+    Isometry3, Matrix6, Matrix6x2, Point3, Translation3, UnitQuaternion, Vector3, Vector6,
+};
 
 use super::agents;
 use super::correspond::{self, CorrespondenceConfig};
 use super::cylinder::{self, WeightedPoint};
 use super::detect::Detector;
+use super::fuse;
 use super::triangulate::{self, Observation};
 use super::{CylinderMeasurement, Diagnostics, PerceptionConfig, PerceptionError};
 use crate::pacer::Pacer;
@@ -157,6 +179,11 @@ pub struct SensorGeometry {
     pub head_from_cam: Isometry3<f64>,
     /// The projector's optical frame on the head.
     pub head_from_projector: Isometry3<f64>,
+    /// The standard deviation of the unit's reported angles about the
+    /// actual ones, per axis, rad (a quantising encoder: count/√12; zero:
+    /// exact). It enters each measurement's covariance through
+    /// [`SensorGeometry::chain_covariance`].
+    pub angle_sigma: PanTiltPair,
 }
 
 impl SensorGeometry {
@@ -174,6 +201,42 @@ impl SensorGeometry {
     #[must_use]
     pub fn base_from_cam(&self, a: PanTiltPair) -> Isometry3<f64> {
         self.base_from_mount * self.mount_from_head(a) * self.head_from_cam
+    }
+
+    /// How the chain `base_from_cam(a)` moves with the angles: the columns
+    /// are the right perturbation `(t, ω)` (camera frame, m and rad, per
+    /// rad) of a pan and of a tilt change. Pan turns the head about the
+    /// mount's z through the head's origin, tilt about the panned y; a turn
+    /// by `Δ` about the unit axis `u` through `q` (base frame) moves the
+    /// camera by `t = Δ Rᵀ(u × (p − q))`, `ω = Δ Rᵀu` (`R`, `p`: the
+    /// camera's rotation and origin in the base frame).
+    #[must_use]
+    pub fn chain_jacobian(&self, a: PanTiltPair) -> Matrix6x2<f64> {
+        let base_from_head = self.base_from_mount * self.mount_from_head(a);
+        let cam = base_from_head * self.head_from_cam;
+        let q = base_from_head * Point3::origin();
+        let p = cam * Point3::origin();
+        let twist = |u: Vector3<f64>| {
+            let t = cam.rotation.inverse() * u.cross(&(p - q));
+            let w = cam.rotation.inverse() * u;
+            Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z)
+        };
+        let pan = twist(self.base_from_mount.rotation * Vector3::z());
+        let tilt = twist(base_from_head.rotation * Vector3::y());
+        Matrix6x2::from_columns(&[pan, tilt])
+    }
+
+    /// The covariance of the chain's right perturbation at the angles `a`
+    /// from the angles' [`SensorGeometry::angle_sigma`] (independent per
+    /// axis).
+    #[must_use]
+    pub fn chain_covariance(&self, a: PanTiltPair) -> Matrix6<f64> {
+        let j = self.chain_jacobian(a);
+        let s = nalgebra::Matrix2::from_diagonal(&nalgebra::Vector2::new(
+            self.angle_sigma.pan.powi(2),
+            self.angle_sigma.tilt.powi(2),
+        ));
+        j * s * j.transpose()
     }
 
     /// The projector in the camera frame.
@@ -233,6 +296,20 @@ pub struct InspectionConfig {
     pub recentre_tolerance: f64,
     /// Frames grabbed at each re-centred view and fitted together (≥ 1).
     pub final_frames: usize,
+    /// Largest disagreement (squared Mahalanobis distance of the models'
+    /// five parameters, [`fuse::disagreement`]) of the re-measured model
+    /// from the found one for the find to stand, and of each fusion view
+    /// from the model so far for it to be fused. χ² with 5 degrees of
+    /// freedom when the covariances are right: 20.5 is its 99.9 %
+    /// quantile.
+    pub verify_gate: f64,
+    /// Views taken after re-centring, aimed along the found axis, whose
+    /// models are fused with the re-centred view's (0: the re-centred view
+    /// alone).
+    pub fusion_views: usize,
+    /// How far along the axis the fusion views aim from the re-centred
+    /// one, a fraction of the extent seen (at most ± this).
+    pub fusion_spread: f64,
     /// The perception chain (its correspondence depth window is set per
     /// view).
     pub perception: PerceptionConfig,
@@ -258,6 +335,9 @@ impl Default for InspectionConfig {
             recentre_views: 3,
             recentre_tolerance: 0.02,
             final_frames: 4,
+            verify_gate: 20.5,
+            fusion_views: 4,
+            fusion_spread: 0.25,
             perception: PerceptionConfig::default(),
         }
     }
@@ -289,6 +369,12 @@ impl InspectionConfig {
         if !(self.recentre_tolerance >= 0.0 && self.recentre_tolerance.is_finite()) {
             return bad("re-centre tolerance", "must be finite and ≥ 0");
         }
+        if !(self.verify_gate.is_finite() && self.verify_gate > 0.0) {
+            return bad("verification gate", "must be finite and positive");
+        }
+        if !(self.fusion_spread.is_finite() && (0.0..=0.5).contains(&self.fusion_spread)) {
+            return bad("fusion spread", "must be in [0, 0.5]");
+        }
         if self.poll.is_zero() || self.max_views == 0 || self.final_frames == 0 {
             return bad("poll period or view count", "must be positive");
         }
@@ -310,6 +396,13 @@ pub struct ViewRecord {
     pub best: Option<ViewFit>,
     /// Whether the target counted as found in this view.
     pub found: bool,
+    /// The found model's disagreement with its re-measurement
+    /// ([`fuse::disagreement`]), when it was found and re-measured.
+    pub verification: Option<f64>,
+    /// Whether the find was rejected (no plausible re-measurement, or one
+    /// disagreeing beyond [`InspectionConfig::verify_gate`]) and the scan
+    /// resumed.
+    pub rejected: bool,
 }
 
 /// A view's best cylinder hypothesis.
@@ -349,9 +442,11 @@ pub struct Inspection {
     pub intrinsics: CameraIntrinsics,
     /// The perception configuration of the final measurement.
     pub perception: PerceptionConfig,
-    /// Every scan view, in order (the re-centred view not included).
+    /// Every scan view, in order (the re-centred and fusion views not
+    /// included).
     pub views: Vec<ViewRecord>,
-    /// Views taken after the finding one, re-centring on the fitted pipe.
+    /// Views taken after the finding one: re-centring on the fitted pipe,
+    /// then the fusion views.
     pub final_views: usize,
     /// Whether the final measurement is a re-centred view's (`false`: the
     /// finding view's, no re-centred one was plausible).
@@ -368,13 +463,6 @@ impl Inspection {
     pub fn duration(&self) -> Duration {
         self.finished.saturating_since(self.started)
     }
-}
-
-/// The last view's commanded direction.
-fn views_target(records: &[ViewRecord]) -> PanTiltPair {
-    records
-        .last()
-        .map_or(PanTiltPair::new(0.0, 0.0), |v| v.target)
 }
 
 /// The angle between neighbouring dots at the grid's centre, rad.
@@ -561,6 +649,39 @@ struct Grab {
     measured: PanTiltPair,
 }
 
+/// What every view of one inspection shares.
+struct Context<'a> {
+    geometry: &'a SensorGeometry,
+    pattern: &'a BeamPattern,
+    cam_from_projector: Isometry3<f64>,
+    baseline: f64,
+    pitch: f64,
+    intrinsics: &'a CameraIntrinsics,
+    limits: PanTiltLimits,
+}
+
+/// A view's plausible cylinder, before it is verified.
+struct Found {
+    measurement: CylinderMeasurement,
+    window: (f64, f64),
+    grab: Grab,
+    base_from_cam: Isometry3<f64>,
+    target: PanTiltPair,
+}
+
+/// A modelled pipe (or one re-centred view of it).
+struct Modelled {
+    measurement: CylinderMeasurement,
+    grab: Grab,
+    base_from_cam: Isometry3<f64>,
+    depth_range: (f64, f64),
+    predicted_depth: (f64, f64),
+    perception: PerceptionConfig,
+    frame_points: usize,
+    final_views: usize,
+    recentred: bool,
+}
+
 /// A cylinder fit and the depth window (near, far), m, it came from.
 type WindowFit = (CylinderMeasurement, (f64, f64));
 
@@ -619,6 +740,13 @@ impl Scanner {
             Some(s) if s.is_finite() => s,
             _ => pan_tilt.state().map_err(device("pan/tilt"))?.position,
         };
+        let sigma = geometry.angle_sigma;
+        if !(sigma.is_finite() && sigma.pan >= 0.0 && sigma.tilt >= 0.0) {
+            return Err(InspectionError::InvalidParameter {
+                what: "sensor",
+                reason: "the pan/tilt angle σ must be finite and ≥ 0",
+            });
+        }
         let pattern = projector.pattern().clone();
         let cam_from_projector = geometry.cam_from_projector();
         let baseline = cam_from_projector.translation.vector.norm();
@@ -635,20 +763,29 @@ impl Scanner {
         let windows = depth_windows(cfg.depth_range, baseline, pitch, cfg.ambiguity_margin);
         let intrinsics = camera.intrinsics();
         let started = pacer.now();
-        let mut records = Vec::with_capacity(views.len());
-        let mut found = None;
+        let mut records: Vec<ViewRecord> = Vec::with_capacity(views.len());
+        let ctx = Context {
+            geometry,
+            pattern: &pattern,
+            cam_from_projector,
+            baseline,
+            pitch,
+            intrinsics: &intrinsics,
+            limits,
+        };
         for target in views {
             let grab = self.grab(target, pan_tilt, camera, projector, pacer)?;
             let base_from_cam = geometry.base_from_cam(grab.measured);
+            let chain = geometry.chain_covariance(grab.measured);
             let (best, detections) = self.best_fit(
                 &grab.frame,
                 &intrinsics,
                 &pattern,
                 &cam_from_projector,
-                &base_from_cam,
+                (&base_from_cam, &chain),
                 &windows,
             )?;
-            let plausible = best.as_ref().filter(|(m, _)| self.plausible(m));
+            let plausible = best.as_ref().is_some_and(|(m, _)| self.plausible(m));
             records.push(ViewRecord {
                 target,
                 measured: grab.measured,
@@ -659,134 +796,279 @@ impl Scanner {
                     radius: m.radius,
                     normalized_rms: m.diagnostics.normalized_rms,
                 }),
-                found: plausible.is_some(),
+                found: plausible,
+                verification: None,
+                rejected: false,
             });
-            if let Some((m, w)) = plausible {
-                found = Some((m.clone(), *w, grab, base_from_cam));
-                break;
+            let (true, Some((m, window))) = (plausible, best) else {
+                continue;
+            };
+            let found = Found {
+                measurement: m,
+                window,
+                grab,
+                base_from_cam,
+                target,
+            };
+            let (modelled, verification) =
+                self.model(&ctx, found, pan_tilt, camera, projector, pacer)?;
+            if let Some(r) = records.last_mut() {
+                r.verification = verification;
+                r.rejected = modelled.is_none();
             }
-        }
-        let Some((m, window, grab, base_from_cam)) = found else {
-            return Err(InspectionError::NotFound {
-                views: records.len(),
-                radius_range: cfg.radius_range,
+            let Some(md) = modelled else {
+                continue;
+            };
+            let finished = pacer.now();
+            let pipe = agents::pipe_model(&md.measurement).map_err(|_| {
+                InspectionError::InvalidParameter {
+                    what: "measurement",
+                    reason: "the fitted cylinder is not a usable pipe model",
+                }
+            })?;
+            return Ok(Inspection {
+                measurement: md.measurement,
+                pipe,
+                base_from_cam: md.base_from_cam,
+                pan_tilt: md.grab.measured,
+                depth_range: md.depth_range,
+                predicted_depth: md.predicted_depth,
+                frame: md.grab.frame,
+                intrinsics,
+                perception: md.perception,
+                views: records,
+                frame_points: md.frame_points,
+                final_views: md.final_views,
+                recentred: md.recentred,
+                started,
+                finished,
             });
-        };
+        }
+        Err(InspectionError::NotFound {
+            views: records.len(),
+            radius_range: cfg.radius_range,
+        })
+    }
+
+    /// Models a found pipe: re-centres on it and measures it again, until
+    /// the aim settles; verifies the re-measured model against the found
+    /// one (their disagreement within [`InspectionConfig::verify_gate`]);
+    /// then measures it from [`InspectionConfig::fusion_views`] more views
+    /// along its axis and fuses the agreeing ones with the re-centred
+    /// view's ([`fuse::fuse`]). `None` when the find is rejected, with the
+    /// disagreement found (when one could be stated).
+    #[allow(clippy::too_many_lines)]
+    fn model<P, C, J, K>(
+        &mut self,
+        ctx: &Context<'_>,
+        found: Found,
+        pan_tilt: &mut P,
+        camera: &mut C,
+        projector: &mut J,
+        pacer: &mut K,
+    ) -> Result<(Option<Modelled>, Option<f64>), InspectionError>
+    where
+        P: PanTilt,
+        P::Error: Send + Sync + 'static,
+        C: CameraCalibration,
+        C::Error: Send + Sync + 'static,
+        J: Projector,
+        J::Error: Send + Sync + 'static,
+        K: Pacer,
+    {
+        let cfg = self.config;
+        let geometry = ctx.geometry;
         let found_depth = predicted_surface(
-            &m.camera_fit.cylinder,
-            &pattern,
-            &cam_from_projector,
+            &found.measurement.camera_fit.cylinder,
+            ctx.pattern,
+            &ctx.cam_from_projector,
             cfg.depth_range,
         )
-        .unwrap_or(window);
-
+        .unwrap_or(found.window);
         // Re-centre on the fitted pipe and measure again, until the aim
         // settles: the head's x axis at the axis point nearest the head,
         // within the middle half of the extent seen (each aim stays on pipe
         // seen, away from an end it may not know of).
         let head = geometry.base_from_mount * Point3::new(0.0, 0.0, geometry.head_height);
         let mut pc = cfg.perception;
-        pc.correspond.depth_range = window;
-        let first = m.points.len();
-        let mut current = (m, grab, base_from_cam, window, found_depth, pc, first);
-        let mut current_target = views_target(&records);
-        let mut final_views = 0;
-        let mut recentred = false;
-        while final_views < cfg.recentre_views {
-            let cm = &current.0;
+        pc.correspond.depth_range = found.window;
+        let mut current = Modelled {
+            frame_points: found.measurement.points.len(),
+            measurement: found.measurement.clone(),
+            grab: found.grab,
+            base_from_cam: found.base_from_cam,
+            depth_range: found.window,
+            predicted_depth: found_depth,
+            perception: pc,
+            final_views: 0,
+            recentred: false,
+        };
+        let mut current_target = found.target;
+        while current.final_views < cfg.recentre_views {
+            let cm = &current.measurement;
             let a = cm.axis_dir.into_inner();
             let t = (head - cm.axis_point)
                 .dot(&a)
                 .clamp(-0.25 * cm.extent, 0.25 * cm.extent);
-            let Some(aim) = geometry.aim_at(&(cm.axis_point + a * t), &limits) else {
+            let Some(aim) = geometry.aim_at(&(cm.axis_point + a * t), &ctx.limits) else {
                 break;
             };
             let moved = (aim.pan - current_target.pan)
                 .abs()
                 .max((aim.tilt - current_target.tilt).abs());
-            if final_views > 0 && moved < cfg.recentre_tolerance {
+            if current.final_views > 0 && moved < cfg.recentre_tolerance {
                 break;
             }
-            let g = self.grab(aim, pan_tilt, camera, projector, pacer)?;
-            final_views += 1;
-            let b = geometry.base_from_cam(g.measured);
-            // The fitted cylinder in the new camera frame.
-            let cam_from_base = b.inverse();
-            let cyl = cylinder::Cylinder {
-                axis_point: cam_from_base * cm.axis_point,
-                axis_dir: nalgebra::Unit::new_normalize(cam_from_base.rotation * a),
-                radius: cm.radius,
-            };
-            let Some(z) = predicted_surface(&cyl, &pattern, &cam_from_projector, cfg.depth_range)
+            current.final_views += 1;
+            let Some(view) = self.measure_view(ctx, cm, aim, pan_tilt, camera, projector, pacer)?
             else {
                 break;
             };
-            let range = working_range(z, baseline, pitch, cfg.ambiguity_margin);
-            let mut pc = cfg.perception;
-            pc.correspond.depth_range = range;
-            // More frames of the same view: independent noise, fitted
-            // together (σ down by √frames).
-            let mut frames = vec![g.frame.clone()];
-            for _ in 1..cfg.final_frames {
-                frames.push(self.capture(camera, projector, pacer)?);
-            }
-            let fused = self
-                .measure_frames(&frames, &intrinsics, &pattern, &cam_from_projector, &b, &pc)
-                .ok()
-                .filter(|(m, _)| self.plausible(m));
-            // When the frames together are not plausible, the first alone.
-            let result = match fused {
-                Some(f) => Ok(f),
-                None => self.measure_frames(
-                    &frames[..1],
-                    &intrinsics,
-                    &pattern,
-                    &cam_from_projector,
-                    &b,
-                    &pc,
-                ),
+            current = Modelled {
+                final_views: current.final_views,
+                recentred: true,
+                ..view
             };
-            match result {
-                Ok((fm, first)) if self.plausible(&fm) => {
-                    current = (fm, g, b, range, z, pc, first);
-                    current_target = aim;
-                    recentred = true;
-                }
-                _ => break,
+            current_target = aim;
+        }
+        // Verification: the re-measured model must agree with the found one.
+        let mut verification = None;
+        if cfg.recentre_views > 0 {
+            if !current.recentred {
+                return Ok((None, None));
+            }
+            verification = fuse::disagreement(&found.measurement, &current.measurement);
+            if !verification.is_some_and(|d| d <= cfg.verify_gate) {
+                return Ok((None, verification));
             }
         }
-        let finished = pacer.now();
-        let (
-            measurement,
-            grab,
-            base_from_cam,
-            depth_range,
-            predicted_depth,
-            perception,
-            frame_points,
-        ) = current;
-        let pipe =
-            agents::pipe_model(&measurement).map_err(|_| InspectionError::InvalidParameter {
-                what: "measurement",
-                reason: "the fitted cylinder is not a usable pipe model",
-            })?;
-        Ok(Inspection {
-            measurement,
-            pipe,
-            base_from_cam,
-            pan_tilt: grab.measured,
-            depth_range,
-            predicted_depth,
-            frame: grab.frame,
-            intrinsics,
-            perception,
-            views: records,
-            frame_points,
-            final_views,
-            recentred,
-            started,
-            finished,
-        })
+        // More views along the axis (independent encoder errors and pixel
+        // noise), each kept when it agrees with the model so far, fused
+        // with the re-centred view's (its range map and frame are the
+        // result's).
+        let mut models: Vec<CylinderMeasurement> = Vec::new();
+        let mut fused = current.measurement.clone();
+        let n = cfg.fusion_views;
+        for k in 0..n {
+            let cm = &current.measurement;
+            let a = cm.axis_dir.into_inner();
+            let t = (head - cm.axis_point)
+                .dot(&a)
+                .clamp(-0.25 * cm.extent, 0.25 * cm.extent);
+            let sign = if k % 2 == 0 { -1.0 } else { 1.0 };
+            let rings = n.div_ceil(2).max(1) as f64;
+            let mag = 1.0 - (k / 2) as f64 / rings;
+            let offset = sign * mag * cfg.fusion_spread * cm.extent;
+            let Some(aim) = geometry.aim_at(&(cm.axis_point + a * (t + offset)), &ctx.limits)
+            else {
+                continue;
+            };
+            current.final_views += 1;
+            let Some(view) =
+                self.measure_view(ctx, &fused, aim, pan_tilt, camera, projector, pacer)?
+            else {
+                continue;
+            };
+            if !fuse::disagreement(&fused, &view.measurement).is_some_and(|d| d <= cfg.verify_gate)
+            {
+                continue;
+            }
+            models.push(view.measurement);
+            let mut all = models.clone();
+            all.push(current.measurement.clone());
+            if let Ok(f) = fuse::fuse(&all) {
+                fused = f;
+            } else {
+                models.pop();
+            }
+        }
+        // Back to the re-centred view, whose frame and chain the result
+        // carries.
+        if n > 0 {
+            self.settle(current_target, pan_tilt, pacer)?;
+        }
+        current.measurement = fused;
+        Ok((Some(current), verification))
+    }
+
+    /// Aims at `aim`, grabs [`InspectionConfig::final_frames`] frames with
+    /// the working range set on `model`'s predicted surface and fits them
+    /// together (the first alone when together they are not plausible);
+    /// `None` when the model is not in view or no fit is plausible.
+    #[allow(clippy::too_many_arguments)]
+    fn measure_view<P, C, J, K>(
+        &mut self,
+        ctx: &Context<'_>,
+        model: &CylinderMeasurement,
+        aim: PanTiltPair,
+        pan_tilt: &mut P,
+        camera: &mut C,
+        projector: &mut J,
+        pacer: &mut K,
+    ) -> Result<Option<Modelled>, InspectionError>
+    where
+        P: PanTilt,
+        P::Error: Send + Sync + 'static,
+        C: CameraCalibration,
+        C::Error: Send + Sync + 'static,
+        J: Projector,
+        J::Error: Send + Sync + 'static,
+        K: Pacer,
+    {
+        let cfg = self.config;
+        let g = self.grab(aim, pan_tilt, camera, projector, pacer)?;
+        let b = ctx.geometry.base_from_cam(g.measured);
+        let chain = ctx.geometry.chain_covariance(g.measured);
+        // The model in the new camera frame.
+        let cam_from_base = b.inverse();
+        let cyl = cylinder::Cylinder {
+            axis_point: cam_from_base * model.axis_point,
+            axis_dir: nalgebra::Unit::new_normalize(
+                cam_from_base.rotation * model.axis_dir.into_inner(),
+            ),
+            radius: model.radius,
+        };
+        let Some(z) =
+            predicted_surface(&cyl, ctx.pattern, &ctx.cam_from_projector, cfg.depth_range)
+        else {
+            return Ok(None);
+        };
+        let range = working_range(z, ctx.baseline, ctx.pitch, cfg.ambiguity_margin);
+        let mut pc = cfg.perception;
+        pc.correspond.depth_range = range;
+        // More frames of the same view: independent noise, fitted together
+        // (σ down by √frames).
+        let mut frames = vec![g.frame.clone()];
+        for _ in 1..cfg.final_frames {
+            frames.push(self.capture(camera, projector, pacer)?);
+        }
+        let fit = |s: &mut Self, frames: &[OwnedFrame]| {
+            s.measure_frames(
+                frames,
+                ctx.intrinsics,
+                ctx.pattern,
+                &ctx.cam_from_projector,
+                (&b, &chain),
+                &pc,
+            )
+            .ok()
+            .filter(|(m, _)| s.plausible(m))
+        };
+        let result = match fit(self, &frames) {
+            Some(f) => Some(f),
+            None => fit(self, &frames[..1]),
+        };
+        Ok(result.map(|(m, first)| Modelled {
+            measurement: m,
+            grab: g,
+            base_from_cam: b,
+            depth_range: range,
+            predicted_depth: z,
+            perception: pc,
+            frame_points: first,
+            final_views: 0,
+            recentred: true,
+        }))
     }
 
     fn plausible(&self, m: &CylinderMeasurement) -> bool {
@@ -810,7 +1092,7 @@ impl Scanner {
         intrinsics: &CameraIntrinsics,
         pattern: &BeamPattern,
         cam_from_projector: &Isometry3<f64>,
-        base_from_cam: &Isometry3<f64>,
+        (base_from_cam, chain): (&Isometry3<f64>, &Matrix6<f64>),
         pc: &PerceptionConfig,
     ) -> Result<(CylinderMeasurement, usize), PerceptionError> {
         let mut diag = Diagnostics::default();
@@ -847,7 +1129,10 @@ impl Scanner {
         diag.inliers = fit.inliers.len();
         diag.normalized_rms = fit.normalized_rms;
         diag.iterations = fit.iterations;
-        Ok((super::to_base(fit, points, base_from_cam, diag), first))
+        Ok((
+            super::to_base(fit, points, base_from_cam, chain, diag),
+            first,
+        ))
     }
 
     /// One more frame at the current view, with the projector on.
@@ -895,15 +1180,33 @@ impl Scanner {
         J::Error: Send + Sync + 'static,
         K: Pacer,
     {
+        let measured = self.settle(target, pan_tilt, pacer)?;
+        let frame = self.capture(camera, projector, pacer)?;
+        Ok(Grab { frame, measured })
+    }
+
+    /// Moves to `target` and waits until the unit has settled there;
+    /// returns its measured angles.
+    fn settle<P, K>(
+        &self,
+        target: PanTiltPair,
+        pan_tilt: &mut P,
+        pacer: &mut K,
+    ) -> Result<PanTiltPair, InspectionError>
+    where
+        P: PanTilt,
+        P::Error: Send + Sync + 'static,
+        K: Pacer,
+    {
         let cfg = &self.config;
         pan_tilt.move_to(target).map_err(device("pan/tilt"))?;
         let mut waited = Duration::ZERO;
-        let measured = loop {
+        loop {
             let s = pan_tilt.state().map_err(device("pan/tilt"))?;
             let close = (s.position.pan - target.pan).abs() <= cfg.settle_tolerance
                 && (s.position.tilt - target.tilt).abs() <= cfg.settle_tolerance;
             if s.settled && close {
-                break s.position;
+                return Ok(s.position);
             }
             if waited >= cfg.settle_timeout {
                 return Err(InspectionError::NotSettled {
@@ -914,9 +1217,7 @@ impl Scanner {
             }
             pacer.wait(cfg.poll);
             waited += cfg.poll;
-        };
-        let frame = self.capture(camera, projector, pacer)?;
-        Ok(Grab { frame, measured })
+        }
     }
 
     /// The view's best cylinder over the depth windows, and the dots
@@ -927,7 +1228,7 @@ impl Scanner {
         intrinsics: &CameraIntrinsics,
         pattern: &BeamPattern,
         cam_from_projector: &Isometry3<f64>,
-        base_from_cam: &Isometry3<f64>,
+        (base_from_cam, chain): (&Isometry3<f64>, &Matrix6<f64>),
         windows: &[(f64, f64)],
     ) -> Result<(Option<WindowFit>, usize), InspectionError> {
         let detections = self.detector.detect(&frame.as_frame(), intrinsics)?;
@@ -981,7 +1282,7 @@ impl Scanner {
                     normalized_rms: fit.normalized_rms,
                     iterations: fit.iterations,
                 };
-                best = Some((super::to_base(fit, points, base_from_cam, diag), w));
+                best = Some((super::to_base(fit, points, base_from_cam, chain, diag), w));
             }
         }
         Ok((best, n))
@@ -1013,6 +1314,7 @@ mod tests {
             head_height: 0.08,
             head_from_cam: Isometry3::from_parts(Translation3::new(0.0, 0.06, 0.0), optical),
             head_from_projector: Isometry3::from_parts(Translation3::new(0.0, -0.06, 0.0), optical),
+            angle_sigma: PanTiltPair::new(0.0, 0.0),
         }
     }
 
@@ -1345,6 +1647,46 @@ mod tests {
         assert!((r.0 - 0.5).abs() < 1e-12 && r.1 < 2.0, "{r:?}");
     }
 
+    /// The chain's Jacobian is the derivative of `base_from_cam` in the
+    /// angles (central differences), and the covariance its square with
+    /// the angles' σ.
+    #[test]
+    fn the_chain_jacobian_is_the_derivative_of_the_chain() {
+        let g = SensorGeometry {
+            base_from_mount: Isometry3::from_parts(
+                Translation3::new(0.1, 0.5, 0.9),
+                UnitQuaternion::from_euler_angles(0.05, -0.1, 0.3),
+            ),
+            angle_sigma: PanTiltPair::new(2e-4, 3e-4),
+            ..geometry()
+        };
+        let a = PanTiltPair::new(-0.4, 0.6);
+        let j = g.chain_jacobian(a);
+        let h = 1e-6;
+        let b = g.base_from_cam(a);
+        for (k, step) in [PanTiltPair::new(h, 0.0), PanTiltPair::new(0.0, h)]
+            .iter()
+            .enumerate()
+        {
+            let plus = b.inverse()
+                * g.base_from_cam(PanTiltPair::new(a.pan + step.pan, a.tilt + step.tilt));
+            let minus = b.inverse()
+                * g.base_from_cam(PanTiltPair::new(a.pan - step.pan, a.tilt - step.tilt));
+            let t = (plus.translation.vector - minus.translation.vector) / (2.0 * h);
+            let w = (plus.rotation.scaled_axis() - minus.rotation.scaled_axis()) / (2.0 * h);
+            let numeric = Vector6::new(t.x, t.y, t.z, w.x, w.y, w.z);
+            assert!(
+                (j.column(k) - numeric).norm() < 1e-7,
+                "{k}: {} vs {numeric}",
+                j.column(k)
+            );
+        }
+        let c = g.chain_covariance(a);
+        let expected = j.column(0) * j.column(0).transpose() * 4e-8
+            + j.column(1) * j.column(1).transpose() * 9e-8;
+        assert!((c - expected).norm() < 1e-18);
+    }
+
     #[test]
     fn aiming_puts_the_head_axis_on_the_target() {
         let g = geometry();
@@ -1402,11 +1744,59 @@ mod tests {
         assert!(i.duration() >= Duration::from_millis(40) * frames as u32);
         // The frames of the final view are fitted together.
         assert!(i.measurement.points.len() > 2 * i.frame_points);
+        // The find was verified, and the model fuses the re-centred view
+        // with the fusion views: tighter than the re-centred view alone.
+        let finding = i.views.last().unwrap();
+        assert!(!finding.rejected);
+        assert!(
+            finding
+                .verification
+                .is_some_and(|d| d <= config().verify_gate)
+        );
+        assert_eq!(i.measurement.views, 1 + config().fusion_views);
+        let alone = run(
+            &world(Some(pipe())),
+            InspectionConfig {
+                fusion_views: 0,
+                ..config()
+            },
+        )
+        .unwrap();
+        assert_eq!(alone.measurement.views, 1);
+        assert!(i.measurement.radius_sigma < 0.7 * alone.measurement.radius_sigma);
+        assert!(
+            i.measurement.axis_point_covariance.trace()
+                < 0.7 * alone.measurement.axis_point_covariance.trace()
+        );
         // The working range starts at the predicted front surface or
         // before it (front-anchored when the surface's spread exceeds one
         // unambiguous window).
         assert!(i.depth_range.0 <= i.predicted_depth.0 + 1e-12);
         assert!(i.depth_range.1 > i.predicted_depth.0);
+    }
+
+    /// A find whose re-measurement disagrees with it is rejected and the
+    /// scan resumes: with a gate no pair of measurements meets, every find
+    /// is rejected, the whole pattern is scanned and nothing is found.
+    #[test]
+    fn a_find_its_re_measurement_disagrees_with_is_rejected() {
+        let w = world(Some(pipe()));
+        let cfg = InspectionConfig {
+            verify_gate: 1e-12,
+            ..config()
+        };
+        let e = run(&w, cfg).unwrap_err();
+        let InspectionError::NotFound { views, .. } = e else {
+            panic!("{e:?}");
+        };
+        let good = run(&world(Some(pipe())), config()).unwrap();
+        // The find of the accepted run, rejected here, and the scan went on.
+        assert!(views > good.views.len(), "{views} views");
+        // Re-measured views were taken after each rejected find (no fusion
+        // views: the find never stood).
+        let finds = w.borrow().captures - views;
+        assert!(finds >= cfg.final_frames, "{finds}");
+        assert!(!w.borrow().projector_on);
     }
 
     #[test]
@@ -1497,6 +1887,14 @@ mod tests {
             },
             InspectionConfig {
                 final_frames: 0,
+                ..InspectionConfig::default()
+            },
+            InspectionConfig {
+                verify_gate: f64::NAN,
+                ..InspectionConfig::default()
+            },
+            InspectionConfig {
+                fusion_spread: 0.9,
                 ..InspectionConfig::default()
             },
         ] {

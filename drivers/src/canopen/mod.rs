@@ -2,7 +2,9 @@
 //! ([`SdoClient`], expedited and segmented, toggle checked, aborts decoded
 //! into [`SdoError::Abort`]), NMT commands ([`send_nmt`]), the heartbeat
 //! consumer ([`HeartbeatConsumer`]), SYNC ([`sync_frame`]) and PDO
-//! configuration through SDO ([`configure_pdo`]). The pure frame codecs
+//! configuration through SDO ([`configure_pdo`]); the checks of a node
+//! against its EDS or DCF: its identity ([`check_identity`]) and the PDO
+//! mappings written to it ([`check_pdo`], [`configure_pdo_checked`]). The pure frame codecs
 //! are `hotcell_can::canopen`, re-exported as [`codec`].
 //!
 //! Frames that arrive during an SDO transfer and are not part of it are
@@ -20,7 +22,7 @@ use hotcell_can::canopen::{
     CodecError, FunctionCode, InitiatePayload, NmtCommand, NmtState, NodeId, SdoAbortCode, SdoData,
     SdoRequest, SdoResponse,
 };
-use hotcell_can::eds::{MappingError, ObjectDictionary, PdoDirection};
+use hotcell_can::eds::{MappingError, ObjectDictionary, PdoDirection, Value};
 use hotcell_can::{CanBus, CanFrame, ReceivedFrame};
 use hotcell_hal::{Error, ErrorKind, Timestamp};
 
@@ -440,6 +442,15 @@ pub enum PdoKind {
     Tpdo,
 }
 
+impl core::fmt::Display for PdoKind {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            Self::Rpdo => "RPDO",
+            Self::Tpdo => "TPDO",
+        })
+    }
+}
+
 /// One PDO's configuration.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct PdoConfig {
@@ -548,4 +559,175 @@ pub fn configure_pdo_checked<B: CanBus>(
         check_pdo(eds, pdo)?;
     }
     Ok(configure_pdo(bus, sdo, pdo, other)?)
+}
+
+/// What identifies a node: its device type (0x1000) and the vendor-ID and
+/// product code of its identity object (0x1018:01, 0x1018:02). Each is
+/// `None` where it is unknown: not given by an EDS, or a read the node
+/// aborted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct NodeIdentity {
+    /// Device type, 0x1000.
+    pub device_type: Option<u32>,
+    /// Vendor-ID, 0x1018:01.
+    pub vendor: Option<u32>,
+    /// Product code, 0x1018:02.
+    pub product: Option<u32>,
+}
+
+impl NodeIdentity {
+    /// What a node's EDS or DCF says it is: `[DeviceInfo] VendorNumber`
+    /// and `ProductNumber`, and the default (or DCF parameter) value of
+    /// 0x1000 where the file gives one.
+    #[must_use]
+    pub fn from_eds(eds: &ObjectDictionary) -> Self {
+        let info = eds.device_info();
+        let device_type = eds
+            .entry(0x1000, 0)
+            .and_then(|e| e.value())
+            .and_then(|v| match v {
+                Value::Unsigned(u) => u32::try_from(*u).ok(),
+                Value::Signed(s) => u32::try_from(*s).ok(),
+                _ => None,
+            });
+        Self {
+            device_type,
+            vendor: info.vendor_number,
+            product: info.product_number,
+        }
+    }
+}
+
+impl core::fmt::Display for NodeIdentity {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        let show =
+            |v: Option<u32>| v.map_or_else(|| "unknown".to_owned(), |v| format!("{v:#010X}"));
+        write!(
+            f,
+            "vendor {} product {} device type {}",
+            show(self.vendor),
+            show(self.product),
+            show(self.device_type)
+        )
+    }
+}
+
+/// A node that is not the device its EDS describes (another vendor,
+/// product or device type answered at that node id).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("node {node} is {read}, its EDS says {expected}")]
+pub struct IdentityMismatch {
+    /// The node id.
+    pub node: u8,
+    /// What the node reported (unknown: it aborted the read).
+    pub read: NodeIdentity,
+    /// What its EDS says (unknown: the EDS does not say).
+    pub expected: NodeIdentity,
+}
+
+impl Error for IdentityMismatch {
+    /// [`ErrorKind::InvalidData`]: the node answered by the protocol, but
+    /// what it answered is not what the cell was configured for — as for a
+    /// node that is no drive at all (`Cia402Error::NotADrive`).
+    fn kind(&self) -> ErrorKind {
+        ErrorKind::InvalidData
+    }
+}
+
+/// Checks what `node` reported (`read`) against its EDS: every field the
+/// EDS gives ([`NodeIdentity::from_eds`]) must have been read, equal.
+///
+/// # Errors
+/// [`IdentityMismatch`] naming the node, what it read and what the EDS
+/// says.
+pub fn check_identity(
+    eds: &ObjectDictionary,
+    node: NodeId,
+    read: &NodeIdentity,
+) -> Result<(), IdentityMismatch> {
+    let expected = NodeIdentity::from_eds(eds);
+    let fits = |want: Option<u32>, got: Option<u32>| want.is_none_or(|w| got == Some(w));
+    if fits(expected.vendor, read.vendor)
+        && fits(expected.product, read.product)
+        && fits(expected.device_type, read.device_type)
+    {
+        Ok(())
+    } else {
+        Err(IdentityMismatch {
+            node: node.get(),
+            read: *read,
+            expected,
+        })
+    }
+}
+
+#[cfg(test)]
+mod identity_tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+    use hotcell_can::eds::CIA402_DRIVE_EDS;
+
+    fn eds() -> ObjectDictionary {
+        ObjectDictionary::parse(CIA402_DRIVE_EDS, None).unwrap()
+    }
+
+    fn node() -> NodeId {
+        NodeId::try_new(5).unwrap()
+    }
+
+    #[test]
+    fn the_eds_identity_is_its_device_info_and_device_type() {
+        let id = NodeIdentity::from_eds(&eds());
+        assert_eq!(id.vendor, Some(0x0DEA));
+        assert_eq!(id.product, Some(0x0402));
+        assert_eq!(id.device_type, Some(0x0002_0192));
+    }
+
+    #[test]
+    fn a_matching_node_passes_and_any_difference_is_named() {
+        let eds = eds();
+        let good = NodeIdentity::from_eds(&eds);
+        assert_eq!(check_identity(&eds, node(), &good), Ok(()));
+        for bad in [
+            NodeIdentity {
+                product: Some(0x0403),
+                ..good
+            },
+            NodeIdentity {
+                vendor: None,
+                ..good
+            },
+            NodeIdentity {
+                device_type: Some(0x0002_0191),
+                ..good
+            },
+        ] {
+            let e = check_identity(&eds, node(), &bad).unwrap_err();
+            assert_eq!(e.kind(), ErrorKind::InvalidData);
+            assert_eq!(e.read, bad);
+            let t = e.to_string();
+            assert!(t.starts_with("node 5 is vendor"), "{t}");
+            assert!(
+                t.contains("its EDS says vendor 0x00000DEA product 0x00000402"),
+                "{t}"
+            );
+        }
+    }
+
+    #[test]
+    fn what_the_eds_does_not_give_is_not_checked() {
+        let text = CIA402_DRIVE_EDS
+            .replace("VendorNumber=0x00000DEA\n", "")
+            .replace("DefaultValue=0x00020192\n", "");
+        let eds = ObjectDictionary::parse(&text, None).unwrap();
+        let id = NodeIdentity::from_eds(&eds);
+        assert_eq!((id.vendor, id.device_type), (None, None));
+        let read = NodeIdentity {
+            device_type: Some(0x0001_0192),
+            vendor: Some(0x1234),
+            product: Some(0x0402),
+        };
+        assert_eq!(check_identity(&eds, node(), &read), Ok(()));
+    }
 }

@@ -223,6 +223,9 @@ struct Slot {
     waiting: Vec<u16>,
     /// Whether the current cycle waits for them.
     waited: bool,
+    /// Whether they were complete after the last finished cycle (what a
+    /// driver reading during a cycle of another thread sees).
+    was_complete: bool,
 }
 
 #[derive(Default)]
@@ -234,6 +237,11 @@ struct Routes {
     cycle_stamp: Timestamp,
     /// Why the last cycle failed, if it did.
     cycle_error: Option<CycleError>,
+    /// A cycle is running (on some thread): drivers reading meanwhile see
+    /// the last finished one.
+    in_cycle: bool,
+    /// When the running cycle's SYNC went out.
+    running_stamp: Timestamp,
 }
 
 /// Why a [`CanNetwork::cycle`] failed, as the nodes' drivers learn it
@@ -504,17 +512,24 @@ impl<B: CanBus> CanNetwork<B> {
 }
 
 fn run_cycle<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
-    let result = cycle_once(shared);
-    lock(&shared.hub.routes).cycle_error = result.as_ref().err().map(|e| CycleError {
+    // The transport is held for the whole cycle, and until the cycle is
+    // marked finished (cycles of several threads do not interleave).
+    let mut bus = lock(&shared.bus);
+    let result = cycle_once(shared, &mut *bus);
+    let mut r = lock(&shared.hub.routes);
+    r.cycle_error = result.as_ref().err().map(|e| CycleError {
         kind: e.kind(),
         detail: error_chain(e),
     });
+    r.in_cycle = false;
+    r.cycle_stamp = r.running_stamp;
+    drop(r);
+    drop(bus);
     result
 }
 
-fn cycle_once<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
+fn cycle_once<B: CanBus>(shared: &Shared<B>, bus: &mut B) -> Result<(), BusIoError> {
     let hub = &shared.hub;
-    let mut bus = lock(&shared.bus);
     // What arrived since the last cycle (late TPDOs of nodes not waited
     // for, heartbeats) first.
     pump(hub, &mut *bus, Duration::ZERO)?;
@@ -522,7 +537,9 @@ fn cycle_once<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
         let mut r = lock(&hub.routes);
         let mut frames = Vec::new();
         let mut wait = Duration::ZERO;
+        r.in_cycle = true;
         for slot in r.slots.values_mut() {
+            slot.was_complete = slot.waiting.is_empty();
             frames.extend(slot.rpdos.iter().copied());
             slot.waited = slot.waiting.is_empty() && !slot.expect.is_empty();
             if slot.waited {
@@ -546,7 +563,7 @@ fn cycle_once<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
         r.stats.sent += sent;
         if result.is_ok() {
             r.stats.syncs += 1;
-            r.cycle_stamp = hub.clock.now();
+            r.running_stamp = hub.clock.now();
         } else {
             // Nothing to wait for: the SYNC did not go out.
             for slot in r.slots.values_mut() {
@@ -567,7 +584,6 @@ fn cycle_once<B: CanBus>(shared: &Shared<B>) -> Result<(), BusIoError> {
         }
         pump(hub, &mut *bus, left)?;
     }
-    drop(bus);
     {
         let mut r = lock(&hub.routes);
         if r.slots.values().any(|s| !s.waiting.is_empty()) {
@@ -666,17 +682,29 @@ impl ProcessImage {
         });
     }
 
-    /// Cycles the network has run so far.
+    /// Cycles the network has finished so far (a cycle running on
+    /// another thread is not counted until it ends).
     #[must_use]
     pub fn cycles(&self) -> u64 {
-        lock(&self.hub.routes).stats.cycles
+        let r = lock(&self.hub.routes);
+        r.stats.cycles - u64::from(r.in_cycle)
     }
 
     /// Whether every TPDO the node is expected to send after the last
-    /// cycle's SYNC has arrived (true before the first cycle).
+    /// cycle's SYNC has arrived (true before the first cycle); during a
+    /// cycle running on another thread, whether they had after the last
+    /// finished one.
     #[must_use]
     pub fn tpdos_complete(&self) -> bool {
-        self.with_slot(|s| s.waiting.is_empty()).unwrap_or(false)
+        let mut r = lock(&self.hub.routes);
+        let in_cycle = r.in_cycle;
+        r.slots.get_mut(&self.node.get()).is_some_and(|s| {
+            if in_cycle {
+                s.was_complete
+            } else {
+                s.waiting.is_empty()
+            }
+        })
     }
 
     /// When the last cycle's SYNC went out (network clock): the instant the

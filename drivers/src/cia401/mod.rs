@@ -6,7 +6,9 @@
 //!
 //! The node runs over any [`hotcell_can::CanBus`], a port of a shared
 //! [`crate::canopen::network::CanNetwork`] included. Its digital inputs
-//! are readable for a later hard-wired E-stop or interlock chain.
+//! are readable for a later hard-wired E-stop or interlock chain. Opened
+//! with the node's EDS or DCF ([`Cia401Node::open_with_eds`]), the node's
+//! identity and the outputs' PDO mapping are checked against it.
 
 mod node;
 mod projector;

@@ -5,12 +5,13 @@ use core::time::Duration;
 
 use hotcell_can::canopen::pdo::PdoMapping;
 use hotcell_can::canopen::{CodecError, Message, NmtCommand, NmtState, NodeId, classify};
+use hotcell_can::eds::{MappingError, ObjectDictionary};
 use hotcell_can::{CanBus, CanFrame, ReceivedFrame};
 use hotcell_hal::{Clock, Error, ErrorKind, FaultCode, Timestamp};
 
 use crate::canopen::{
-    BusIoError, HeartbeatConsumer, PdoConfig, PdoKind, SdoClient, SdoError, configure_pdo,
-    default_pdo_cob_id, send_nmt,
+    BusIoError, HeartbeatConsumer, IdentityMismatch, NodeIdentity, PdoConfig, PdoKind, SdoClient,
+    SdoError, check_identity, check_pdo, configure_pdo, default_pdo_cob_id, send_nmt,
 };
 
 /// Digital inputs, 8 bits per sub-index (0x6000).
@@ -135,6 +136,27 @@ pub enum Cia401Error {
         /// Device name.
         device: String,
     },
+    /// The node is not the device its EDS describes (vendor, product code
+    /// or device type differ).
+    #[error("{device}: {source}")]
+    Identity {
+        /// Device name.
+        device: String,
+        /// What the node reported and what its EDS says (boxed: the
+        /// error stays small).
+        #[source]
+        source: Box<IdentityMismatch>,
+    },
+    /// The outputs' RPDO1 mapping does not fit the node's EDS (an object
+    /// missing, not PDO-mappable, of another length); nothing was sent.
+    #[error("{device}: RPDO1 mapping refused by the node's EDS: {source}")]
+    EdsMapping {
+        /// Device name.
+        device: String,
+        /// The entry that does not fit, by index:sub.
+        #[source]
+        source: MappingError,
+    },
 }
 
 impl Error for Cia401Error {
@@ -148,6 +170,8 @@ impl Error for Cia401Error {
             Self::NonFinite { .. } | Self::InvalidConfig { .. } => ErrorKind::InvalidCommand,
             Self::Size { .. } | Self::Pdo { .. } => ErrorKind::Protocol,
             Self::NotMapped { .. } => ErrorKind::InvalidCommand,
+            Self::Identity { source, .. } => source.kind(),
+            Self::EdsMapping { source, .. } => source.kind(),
         }
     }
 }
@@ -176,6 +200,9 @@ pub struct Cia401Node<B: CanBus, C: Clock> {
     lost: Option<String>,
     fault: Option<FaultCode>,
     mapped: Option<MappedOutputs>,
+    /// The node's object dictionary, when opened with one: the mappings
+    /// are checked against it.
+    eds: Option<ObjectDictionary>,
 }
 
 /// The outputs RPDO1 carries, and what was last sent in it.
@@ -212,6 +239,27 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
     /// [`Cia401Error::Sdo`], [`Cia401Error::NotAnIoNode`],
     /// [`Cia401Error::Disconnected`].
     pub fn open_with_clock(bus: B, config: Cia401Config, clock: C) -> Result<Self, Cia401Error> {
+        Self::open_with_eds(bus, config, clock, None)
+    }
+
+    /// [`Cia401Node::open_with_clock`], checking the node against its
+    /// object dictionary `eds` (from its EDS or DCF; none: as
+    /// [`Cia401Node::open_with_clock`]): after the device-type check the
+    /// node's 0x1000 and identity 0x1018:01/02 are compared with the EDS's
+    /// `[DeviceInfo] VendorNumber` / `ProductNumber` and the default of
+    /// 0x1000 ([`check_identity`]); the dictionary is kept, and
+    /// [`Cia401Node::map_outputs`] checks its mapping against it before
+    /// sending anything.
+    ///
+    /// # Errors
+    /// As [`Cia401Node::open_with_clock`]; [`Cia401Error::Identity`] when
+    /// the node is not the device of its EDS.
+    pub fn open_with_eds(
+        bus: B,
+        config: Cia401Config,
+        clock: C,
+        eds: Option<&ObjectDictionary>,
+    ) -> Result<Self, Cia401Error> {
         if config.sdo_timeout.is_zero() {
             return Err(Cia401Error::InvalidConfig {
                 device: config.name.clone(),
@@ -232,6 +280,7 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
             lost: None,
             fault: None,
             mapped: None,
+            eds: eds.cloned(),
         };
         // The boot-up message predates us.
         while let Ok(Some(_)) = n.bus.receive(Duration::ZERO) {}
@@ -241,6 +290,19 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
                 device: n.config.name.clone(),
                 device_type: dt,
             });
+        }
+        if let Some(eds) = eds {
+            let read = NodeIdentity {
+                device_type: Some(dt),
+                vendor: n.upload_identity(1)?,
+                product: n.upload_identity(2)?,
+            };
+            check_identity(eds, n.config.node_id, &read).map_err(|source| {
+                Cia401Error::Identity {
+                    device: n.config.name.clone(),
+                    source: Box::new(source),
+                }
+            })?;
         }
         let name = n.upload(0x1008, 0)?;
         n.model = String::from_utf8_lossy(&name)
@@ -303,9 +365,13 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
     /// COB-ID, transmission type 255: applied on receipt), through SDO, and
     /// reads their present values as the starting output image.
     ///
+    /// Opened with the node's EDS ([`Cia401Node::open_with_eds`]), the
+    /// mapping is checked against it first and nothing is sent when it
+    /// does not fit.
+    ///
     /// # Errors
-    /// A latched disconnect; the SDO's error (an abort names why the node
-    /// refused the mapping); a wrong size.
+    /// A latched disconnect; [`Cia401Error::EdsMapping`]; the SDO's error
+    /// (an abort names why the node refused the mapping); a wrong size.
     pub fn map_outputs(&mut self, group: u8, channel: u8) -> Result<(), Cia401Error> {
         let raw = [
             u32::from(DIGITAL_OUTPUTS) << 16 | u32::from(group) << 8 | 8,
@@ -322,6 +388,12 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
             transmission: 255,
             mapping,
         };
+        if let Some(eds) = &self.eds {
+            check_pdo(eds, &pdo).map_err(|source| Cia401Error::EdsMapping {
+                device: self.config.name.clone(),
+                source,
+            })?;
+        }
         self.with_sdo(|bus, sdo, other| configure_pdo(bus, sdo, &pdo, other))?;
         let bits = self.read_outputs(group)?;
         let analogue = self.read_analogue(channel)?;
@@ -540,6 +612,18 @@ impl<B: CanBus, C: Clock> Cia401Node<B, C> {
 
     fn upload(&mut self, index: u16, sub: u8) -> Result<Vec<u8>, Cia401Error> {
         self.with_sdo(|bus, sdo, other| sdo.upload(bus, index, sub, other))
+    }
+
+    /// 0x1018:`sub` (none: the node aborted the read).
+    fn upload_identity(&mut self, sub: u8) -> Result<Option<u32>, Cia401Error> {
+        match self.upload(0x1018, sub) {
+            Ok(v) => Ok(Some(le_u32(&v))),
+            Err(Cia401Error::Sdo {
+                source: SdoError::Abort { .. },
+                ..
+            }) => Ok(None),
+            Err(e) => Err(e),
+        }
     }
 
     fn upload_sized(&mut self, index: u16, sub: u8, n: usize) -> Result<Vec<u8>, Cia401Error> {

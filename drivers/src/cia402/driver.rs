@@ -11,6 +11,7 @@ use hotcell_can::canopen::{
 use hotcell_can::cia402::{
     self as p402, Command, InvalidStatusWord, Mode, State, StatusWord, command_towards_enabled,
 };
+use hotcell_can::eds::{MappingError, ObjectDictionary};
 use hotcell_can::{CanBus, CanFrame, ReceivedFrame};
 use hotcell_hal::servo::{
     JointLimits, JointState, Servo, ServoPosition, ServoTorque, ServoVelocity,
@@ -25,8 +26,8 @@ use crate::canopen::network::{
     StopSignal,
 };
 use crate::canopen::{
-    BusIoError, HeartbeatConsumer, PdoConfig, PdoKind, SdoClient, SdoError, configure_pdo,
-    default_pdo_cob_id, send_nmt, sync_frame,
+    BusIoError, HeartbeatConsumer, IdentityMismatch, NodeIdentity, PdoConfig, PdoKind, SdoClient,
+    SdoError, check_identity, check_pdo, configure_pdo, default_pdo_cob_id, send_nmt, sync_frame,
 };
 use crate::scale::{Scale, ScaleError};
 
@@ -296,6 +297,32 @@ pub enum Cia402Error {
         /// What is wrong.
         detail: String,
     },
+    /// The node is not the device its EDS describes (vendor, product code
+    /// or device type differ); nothing was configured.
+    #[error("{device}: {source}")]
+    Identity {
+        /// Device name.
+        device: String,
+        /// What the node reported and what its EDS says (boxed: the
+        /// error stays small).
+        #[source]
+        source: Box<IdentityMismatch>,
+    },
+    /// A PDO mapping the driver needs does not fit the node's EDS (an
+    /// object missing, not PDO-mappable, of another length); no PDO was
+    /// configured.
+    #[error("{device}: {kind}{number} mapping refused by the node's EDS: {source}")]
+    EdsMapping {
+        /// Device name.
+        device: String,
+        /// RPDO or TPDO.
+        kind: PdoKind,
+        /// Its number.
+        number: u8,
+        /// The entry that does not fit, by index:sub.
+        #[source]
+        source: MappingError,
+    },
 }
 
 impl Error for Cia402Error {
@@ -320,6 +347,8 @@ impl Error for Cia402Error {
                 ErrorKind::InvalidCommand
             }
             Self::Scale { source, .. } => source.kind(),
+            Self::Identity { source, .. } => source.kind(),
+            Self::EdsMapping { source, .. } => source.kind(),
         }
     }
 }
@@ -445,6 +474,22 @@ impl<B: CanBus + Send + 'static, C: Clock> Cia402Servo<NodePort<B>, C> {
         config: Cia402Config,
         clock: C,
     ) -> Result<Self, Cia402Error> {
+        Self::open_on_network_with_eds(network, config, clock, None)
+    }
+
+    /// [`Cia402Servo::open_on_network`], checking the drive against its
+    /// object dictionary `eds` (from its EDS or DCF) when one is given: see
+    /// [`Cia402Servo::open_with_eds`].
+    ///
+    /// # Errors
+    /// As [`Cia402Servo::open_on_network`] and
+    /// [`Cia402Servo::open_with_eds`].
+    pub fn open_on_network_with_eds(
+        network: &CanNetwork<B>,
+        config: Cia402Config,
+        clock: C,
+        eds: Option<&ObjectDictionary>,
+    ) -> Result<Self, Cia402Error> {
         let options = NodeOptions {
             heartbeat_timeout: (!config.heartbeat_timeout.is_zero())
                 .then_some(config.heartbeat_timeout),
@@ -459,7 +504,7 @@ impl<B: CanBus + Send + 'static, C: Clock> Cia402Servo<NodePort<B>, C> {
         let image = port.process_image();
         let n = u16::from(config.node_id.get());
         image.expect(&[0x180 + n, 0x280 + n], config.pdo_timeout);
-        Self::open_inner(port, config, clock, Some((image, stop)))
+        Self::open_inner(port, config, clock, Some((image, stop)), eds)
     }
 }
 
@@ -483,7 +528,31 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
     /// [`Cia402Error::ModeNotAccepted`], [`Cia402Error::Disconnected`],
     /// [`Cia402Error::NoPdo`] from the start-up exchanges.
     pub fn open_with_clock(bus: B, config: Cia402Config, clock: C) -> Result<Self, Cia402Error> {
-        Self::open_inner(bus, config, clock, None)
+        Self::open_inner(bus, config, clock, None, None)
+    }
+
+    /// [`Cia402Servo::open_with_clock`], checking the drive against its
+    /// object dictionary `eds` (from its EDS or DCF; none: as
+    /// [`Cia402Servo::open_with_clock`]). After the device-type check the
+    /// driver compares what the node reports in 0x1000 and 0x1018:01/02
+    /// with the EDS's `[DeviceInfo] VendorNumber` / `ProductNumber` and the
+    /// default of 0x1000 ([`check_identity`]), then checks each PDO
+    /// mapping it is about to write ([`RPDO1_MAP`] … [`TPDO2_MAP`]) against
+    /// the EDS ([`check_pdo`]: the objects exist, are PDO-mappable, have
+    /// the access and bit length mapped) before it writes any.
+    ///
+    /// # Errors
+    /// As [`Cia402Servo::open_with_clock`]; [`Cia402Error::Identity`] when
+    /// the node is not the device of its EDS, [`Cia402Error::EdsMapping`]
+    /// when a mapping the driver needs does not fit it (both before any
+    /// PDO is configured).
+    pub fn open_with_eds(
+        bus: B,
+        config: Cia402Config,
+        clock: C,
+        eds: Option<&ObjectDictionary>,
+    ) -> Result<Self, Cia402Error> {
+        Self::open_inner(bus, config, clock, None, eds)
     }
 
     fn open_inner(
@@ -491,6 +560,7 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
         config: Cia402Config,
         clock: C,
         network: Option<(ProcessImage, StopSignal)>,
+        eds: Option<&ObjectDictionary>,
     ) -> Result<Self, Cia402Error> {
         let l = config.limits;
         let invalid = |detail: String| Cia402Error::InvalidConfig {
@@ -565,14 +635,26 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
             .trim_end_matches('\0')
             .trim()
             .to_owned();
-        d.read_identity()?;
+        let (vendor, product) = d.read_identity()?;
         let node = d.config.node_id;
+        if let Some(eds) = eds {
+            let read = NodeIdentity {
+                device_type: Some(dt),
+                vendor,
+                product,
+            };
+            check_identity(eds, node, &read).map_err(|source| Cia402Error::Identity {
+                device: d.name(),
+                source: Box::new(source),
+            })?;
+        }
         let pdos = [
             (PdoKind::Rpdo, 1, &RPDO1_MAP[..]),
             (PdoKind::Rpdo, 2, &RPDO2_MAP[..]),
             (PdoKind::Tpdo, 1, &TPDO1_MAP[..]),
             (PdoKind::Tpdo, 2, &TPDO2_MAP[..]),
         ];
+        let mut configs = Vec::with_capacity(pdos.len());
         for (kind, number, raw) in pdos {
             let mapping = PdoMapping::try_new(raw).map_err(|source| Cia402Error::Pdo {
                 device: d.name(),
@@ -585,7 +667,18 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
                 transmission: 1,
                 mapping,
             };
-            d.with_sdo(|bus, sdo, other| configure_pdo(bus, sdo, &pdo, other))?;
+            if let Some(eds) = eds {
+                check_pdo(eds, &pdo).map_err(|source| Cia402Error::EdsMapping {
+                    device: d.name(),
+                    kind,
+                    number,
+                    source,
+                })?;
+            }
+            configs.push(pdo);
+        }
+        for pdo in &configs {
+            d.with_sdo(|bus, sdo, other| configure_pdo(bus, sdo, pdo, other))?;
         }
         let hb_ms = if d.config.heartbeat_timeout.is_zero() {
             0
@@ -679,7 +772,9 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
         self.config.name.clone()
     }
 
-    fn read_identity(&mut self) -> Result<(), Cia402Error> {
+    /// Reads 0x1018:01 ..= 04 into the device info; returns the vendor-ID
+    /// and product code (none: the node aborted the read).
+    fn read_identity(&mut self) -> Result<(Option<u32>, Option<u32>), Cia402Error> {
         let read = |d: &mut Self, sub| match d.upload(0x1018, sub) {
             Ok(v) => Ok(Some(le_u32(&v))),
             Err(Cia402Error::Sdo {
@@ -705,7 +800,7 @@ impl<B: CanBus, C: Clock> Cia402Servo<B, C> {
             )),
         };
         self.info.serial = serial.map(|s| format!("{s:#010X}"));
-        Ok(())
+        Ok((vendor, product))
     }
 
     // ----- link ---------------------------------------------------------

@@ -7,6 +7,11 @@
 //! reported as [`hotcell_hal::DeviceInfo::model`]), maps its PDOs through
 //! SDO ([`RPDO1_MAP`] … [`TPDO2_MAP`], all synchronous, on their default
 //! COB-IDs), sets the producer heartbeat (0x1017) and starts the node.
+//! Given the drive's object dictionary (its EDS or DCF,
+//! [`Cia402Servo::open_with_eds`], [`Cia402Servo::open_on_network_with_eds`])
+//! it first checks the node's identity (0x1000, 0x1018:01/02) against the
+//! EDS and every PDO mapping against the EDS's objects, and configures
+//! nothing when either does not fit.
 //!
 //! A bus cycle is the RPDOs with the current controlword and set-points, a
 //! SYNC, then the TPDOs with the statusword and the actual values, which

@@ -193,15 +193,20 @@ impl<P: ProjectorIntensity + Device> Node<P> {
             .map_or(0, |e| le_int(&e.data, e.signed))
     }
 
+    /// The abort for an entry that is not in the dictionary: no such
+    /// sub-index of an object that exists, or no such object.
+    fn missing(&self, index: u16) -> SdoAbortCode {
+        if self.od.range((index, 0)..=(index, 255)).next().is_some() {
+            SdoAbortCode::NO_SUB_INDEX
+        } else {
+            SdoAbortCode::NO_OBJECT
+        }
+    }
+
     fn write(&mut self, index: u16, sub: u8, data: &[u8]) -> Result<(), SdoAbortCode> {
+        let missing = self.missing(index);
         let Some(e) = self.od.get_mut(&(index, sub)) else {
-            return Err(
-                if self.od.range((index, 0)..=(index, 255)).next().is_some() {
-                    SdoAbortCode::NO_SUB_INDEX
-                } else {
-                    SdoAbortCode::NO_OBJECT
-                },
-            );
+            return Err(missing);
         };
         if !e.writable {
             return Err(SdoAbortCode::READ_ONLY);
@@ -248,7 +253,7 @@ impl<P: ProjectorIntensity + Device> Node<P> {
         let r = match (req, upload) {
             (SdoRequest::Abort { .. }, _) => return None,
             (SdoRequest::InitiateUpload { index, sub }, _) => match self.od.get(&(index, sub)) {
-                None => abort(index, sub, SdoAbortCode::NO_OBJECT),
+                None => abort(index, sub, self.missing(index)),
                 Some(e) if !e.readable => abort(index, sub, SdoAbortCode::WRITE_ONLY),
                 Some(e) if e.size.is_some() && e.data.len() <= 4 && !e.data.is_empty() => {
                     SdoResponse::InitiateUpload {

@@ -76,7 +76,7 @@ use hotcell_can::canopen::{
     SdoAbortCode, SdoData, SdoRequest, SdoResponse, classify,
 };
 use hotcell_can::cia402::{self as p402, Mode, State};
-use hotcell_can::eds::{CIA402_DRIVE_EDS, ObjectDictionary};
+use hotcell_can::eds::{CIA402_DRIVE_EDS, EdsError, ObjectDictionary};
 use hotcell_can::{CanFrame, NodeHandle, ReceivedFrame, Responder, VirtualBus};
 use hotcell_hal::servo::{ServoPosition, ServoTorque, ServoVelocity};
 use hotcell_hal::{Device, Health, Timestamp};
@@ -179,18 +179,11 @@ fn abort(index: u16, sub: u8, code: SdoAbortCode) -> SdoResponse {
     SdoResponse::Abort { index, sub, code }
 }
 
-/// The node's object dictionary, from [`CIA402_DRIVE_EDS`] with `$NODEID`
-/// resolved: every entry's access, size, default and PDO-mappability come
-/// from the EDS; the device name (0x1008) and heartbeat time (0x1017) from
-/// the configuration.
-///
-/// # Panics
-/// If the built-in EDS does not parse (the crate's tests parse it).
-fn dictionary(cfg: &Cia402EmulatorConfig) -> BTreeMap<(u16, u8), Entry> {
-    let eds = match ObjectDictionary::parse(CIA402_DRIVE_EDS, Some(cfg.node)) {
-        Ok(eds) => eds,
-        Err(e) => panic!("the built-in CiA 402 drive EDS is invalid: {e}"),
-    };
+/// The node's object dictionary, from `eds` (normally
+/// [`CIA402_DRIVE_EDS`]) with `$NODEID` resolved: every entry's access,
+/// size, default and PDO-mappability come from the EDS; the device name
+/// (0x1008) and heartbeat time (0x1017) from the configuration.
+fn dictionary(cfg: &Cia402EmulatorConfig, eds: &ObjectDictionary) -> BTreeMap<(u16, u8), Entry> {
     let mut od: BTreeMap<(u16, u8), Entry> = eds
         .entries()
         .map(|(index, sub, e)| {
@@ -220,8 +213,8 @@ impl<S> Node<S>
 where
     S: ServoPosition + ServoVelocity + ServoTorque + Device,
 {
-    fn new(cfg: Cia402EmulatorConfig, servo: S) -> Self {
-        let od = dictionary(&cfg);
+    fn new(cfg: Cia402EmulatorConfig, servo: S, eds: &ObjectDictionary) -> Self {
+        let od = dictionary(&cfg, eds);
         let mut node = Self {
             cfg,
             servo,
@@ -822,6 +815,9 @@ where
     /// Attaches a drive driving `servo` to `bus`; `step` advances the plant
     /// (normally `move |dt| cell.step(dt)`). The node sends its boot-up
     /// message (unacknowledged if it is alone on the bus).
+    ///
+    /// # Panics
+    /// If the built-in EDS does not parse (the crate's tests parse it).
     #[must_use]
     pub fn new(
         bus: &VirtualBus,
@@ -829,18 +825,40 @@ where
         step: impl FnMut(Duration) + Send + 'static,
         config: Cia402EmulatorConfig,
     ) -> Self {
+        match Self::with_eds(bus, servo, step, config, CIA402_DRIVE_EDS) {
+            Ok(e) => e,
+            Err(e) => panic!("the built-in CiA 402 drive EDS is invalid: {e}"),
+        }
+    }
+
+    /// As [`Cia402Emulator::new`], the object dictionary from the EDS (or
+    /// DCF) text `eds` instead of [`CIA402_DRIVE_EDS`] (`hotcell emulate
+    /// cia402 --eds FILE`). The drive's behaviour still expects the CiA 402
+    /// objects of the table above; an EDS without one makes the drive
+    /// answer its SDO with an abort and run without it.
+    ///
+    /// # Errors
+    /// The EDS does not parse.
+    pub fn with_eds(
+        bus: &VirtualBus,
+        servo: S,
+        step: impl FnMut(Duration) + Send + 'static,
+        config: Cia402EmulatorConfig,
+        eds: &str,
+    ) -> Result<Self, EdsError> {
+        let od = ObjectDictionary::parse(eds, Some(config.node))?;
         let me = config.node;
-        let node = Arc::new(Mutex::new(Node::new(config, servo)));
+        let node = Arc::new(Mutex::new(Node::new(config, servo, &od)));
         let handle = bus.attach(Arc::new(Mutex::new(Shared(Arc::clone(&node)))));
         if let Ok(f) = CanFrame::standard(FunctionCode::Heartbeat.cob_id(me), &[0]) {
             let _ = handle.send(&f);
         }
-        Self {
+        Ok(Self {
             node,
             handle,
             bus: bus.clone(),
             step: Box::new(step),
-        }
+        })
     }
 
     /// Steps the plant by `dt`, then latches any plant fault (sending EMCY)

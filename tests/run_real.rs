@@ -1,0 +1,577 @@
+//! `hotcell run` on a cell with real backends (`hotcell::cell::real`): the
+//! daemon hosts the arm's two CiA 402 drives (emulated nodes on an
+//! in-process virtual bus, reached through an emulated slcan adapter on a
+//! pseudo-terminal, their plants a simulated arm stepped in real time) and
+//! an ATI Net F/T (`hotcell emulate netft` on a loopback UDP port). A
+//! controller in this process speaks iceoryx2: it reads the joint states
+//! and wrenches, arms the cell and jogs joint 1, which the emulated drive
+//! moves. Killing the Net F/T emulator, or muting a drive, puts the cell
+//! in its safe state within the device's bound, and `hotcell status`
+//! names the device; a drive that never boots refuses the start.
+
+#![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
+
+use core::time::Duration;
+use std::io::{BufRead as _, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdout, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Instant;
+
+use hotcell::cell::build_sim;
+use hotcell_can::canopen::NodeId;
+use hotcell_can::{VirtualBus, VirtualBusConfig};
+use hotcell_runtime::ipc::{
+    self, ARM_MODE_VELOCITY, ArmCommandMsg, ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg,
+    SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg,
+};
+use hotcell_runtime::supervisor::SafeReason;
+use hotcell_sim::emulate::cia402::{Cia402Emulator, Cia402EmulatorConfig};
+use hotcell_sim::emulate::slcan::{SlcanAdapter, SlcanAdapterConfig, SlcanAdapterHandle};
+
+/// The loop period (the config's `physics_step`), s.
+const PERIOD: f64 = 0.001;
+/// Joint 1's commanded velocity, rad/s.
+const JOG: f64 = 0.3;
+/// Liveness bound for each phase (not a timing assertion: the checks are
+/// on cycle counts and states).
+const PHASE: Duration = Duration::from_secs(30);
+/// The Net F/T's read timeout and the monitor's maximum sample age, s.
+const NETFT_TIMEOUT: f64 = 0.2;
+const NETFT_MAX_AGE: f64 = 0.05;
+/// The drives' heartbeat (consumer timeout), s.
+const HEARTBEAT: f64 = 0.5;
+const ARM_NODES: [u8; 2] = [1, 2];
+const ARM_COUNTS: f64 = 1e6;
+
+fn header(name: &str) -> String {
+    format!("[cell]\nname = \"{name}\"\nseed = 5\nphysics_step = {PERIOD}\n")
+}
+
+/// The arm; `@BACKEND@` is its backend.
+const ARM: &str = r#"
+[[arm]]
+name = "arm"
+world_from_base = { xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }
+flange_from_tool = { xyz = [0.0, 0.0, 0.1], rpy = [0.0, 0.0, 0.0] }
+backend = @BACKEND@
+
+[[arm.joints]]
+name = "arm-j1"
+kind = "revolute"
+a = 0.0
+alpha = 1.5707963267948966
+d = 0.1
+limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
+initial = 0.3
+
+[[arm.joints]]
+name = "arm-j2"
+kind = "revolute"
+a = 0.3
+alpha = 0.0
+d = 0.0
+limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
+initial = -0.2
+"#;
+
+fn arm(backend: &str) -> String {
+    ARM.replace("@BACKEND@", backend)
+}
+
+fn canopen_arm(port: &str, nodes: &str) -> String {
+    arm(&format!(
+        r#"{{ kind = "canopen", port = "{port}", bitrate = 1000000, node_ids = {nodes}, sync_period = 0.005, heartbeat = {HEARTBEAT}, counts_per_unit = {ARM_COUNTS:?} }}"#
+    ))
+}
+
+fn netft(address: &str) -> String {
+    format!(
+        r#"
+[[force_sensor]]
+name = "wrist-ft"
+measures = "unloaded"
+monitor = {{ max_age = {NETFT_MAX_AGE}, max_repeats = 50 }}
+backend = {{ kind = "netft", address = "{address}", counts_per_force = 1000000, counts_per_torque = 1000000, rate = 1000, timeout = {NETFT_TIMEOUT} }}
+"#
+    )
+}
+
+/// The daemon tests one at a time (each runs a 1 kHz loop, driver threads
+/// and emulators on a 2-core machine).
+static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    SERIAL
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// The arm's CiA 402 drives on a virtual bus behind an emulated slcan
+/// adapter on a pty; their plants a simulated arm stepped in real time.
+/// `mute` silences joint 2's drive (no heartbeats, no PDOs).
+struct CanRig {
+    path: String,
+    _slave: serialport::TTYPort,
+    adapter: SlcanAdapterHandle,
+    mute: Arc<AtomicBool>,
+    stop: Arc<AtomicBool>,
+    pacer: Option<JoinHandle<()>>,
+}
+
+impl CanRig {
+    fn start() -> Self {
+        let text = format!("{}{}", header("rig"), arm(r#"{ kind = "sim" }"#));
+        let config = hotcell::config::parse(&text, "rig.toml").unwrap();
+        let handle = build_sim(&config).unwrap();
+        let sim = handle.sim().clone();
+        let bus = VirtualBus::new(sim.clock(), VirtualBusConfig::default());
+        let mut drives: Vec<_> = ["arm-j1", "arm-j2"]
+            .iter()
+            .zip(ARM_NODES)
+            .map(|(j, n)| {
+                Cia402Emulator::new(
+                    &bus,
+                    sim.servo(j).unwrap(),
+                    |_| {},
+                    Cia402EmulatorConfig {
+                        node: NodeId::try_new(n).unwrap(),
+                        position_counts_per_unit: ARM_COUNTS,
+                        velocity_counts_per_unit: ARM_COUNTS,
+                        rated_torque: 50.0,
+                        ..Cia402EmulatorConfig::default()
+                    },
+                )
+            })
+            .collect();
+        let (slave, adapter) = SlcanAdapter::new(&bus, SlcanAdapterConfig::default())
+            .spawn_on_pty()
+            .unwrap();
+        let path = serialport::SerialPort::name(&slave).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let mute = Arc::new(AtomicBool::new(false));
+        let (halt, muted) = (Arc::clone(&stop), Arc::clone(&mute));
+        let pacer = std::thread::spawn(move || {
+            let start = Instant::now();
+            let mut done = Duration::ZERO;
+            while !halt.load(Ordering::Relaxed) {
+                std::thread::sleep(Duration::from_millis(1));
+                let now = start.elapsed();
+                sim.step(now.saturating_sub(done));
+                done = now;
+                drives[1].set_silent(muted.load(Ordering::Relaxed));
+                for d in &mut drives {
+                    d.advance(Duration::ZERO);
+                }
+            }
+        });
+        Self {
+            path,
+            _slave: slave,
+            adapter,
+            mute,
+            stop,
+            pacer: Some(pacer),
+        }
+    }
+}
+
+impl Drop for CanRig {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.pacer.take() {
+            let _ = t.join();
+        }
+        let _ = self.adapter.disconnect();
+    }
+}
+
+/// A child process (an emulator, the daemon), killed on drop.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// `hotcell emulate netft` on a loopback port: the child and its address.
+fn spawn_netft() -> (Reaped, String) {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(["emulate", "netft", "--bind", "127.0.0.1:0"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut line)
+        .unwrap();
+    let address = line
+        .trim()
+        .strip_prefix("netft: ")
+        .unwrap_or_else(|| panic!("{line}"))
+        .to_owned();
+    (Reaped(child), address)
+}
+
+fn temp_dir(what: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("hotcell-run-real-{}-{what}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
+    let mut line = String::new();
+    loop {
+        line.clear();
+        let n = r.read_line(&mut line).unwrap();
+        assert!(n > 0, "stream ended before a line containing `{needle}`");
+        if line.contains(needle) {
+            return line;
+        }
+    }
+}
+
+/// `hotcell run CONFIG --name CELL` (its stderr to `stderr`), once it is
+/// waiting for a controller.
+fn start_daemon(config: &Path, cell: &str, stderr: &Path) -> (Reaped, BufReader<ChildStdout>) {
+    let mut daemon = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args([
+            "run",
+            config.to_str().unwrap(),
+            "--name",
+            cell,
+            "--duration",
+            "120",
+            "--heartbeat-deadline",
+            "50",
+        ])
+        .stdout(Stdio::piped())
+        .stderr(std::fs::File::create(stderr).unwrap())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(daemon.stdout.take().unwrap());
+    let daemon = Reaped(daemon);
+    let first = read_line_containing(&mut out, "hotcell run: cell ");
+    assert!(first.contains("real backends, 1 CAN buses"), "{first}");
+    read_line_containing(&mut out, "waiting for a controller");
+    (daemon, out)
+}
+
+/// SIGTERM: exit 0 in the safe state; nothing panicked. Returns stderr.
+fn stop_daemon(mut daemon: Reaped, out: &mut impl std::io::BufRead, stderr: &Path) -> String {
+    let st = Command::new("kill")
+        .args(["-TERM", &daemon.0.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(st.success());
+    let status = daemon.0.wait().unwrap();
+    let errors = std::fs::read_to_string(stderr).unwrap();
+    assert!(status.success(), "daemon exit {status}: {errors}");
+    let last = read_line_containing(out, "stopped at cycle");
+    assert!(last.contains("in the safe state"), "{last}");
+    assert!(!errors.contains("panicked"), "{errors}");
+    errors
+}
+
+/// The controller: heartbeats every millisecond, arms the cell once (by
+/// echoing the safe state's epoch) and jogs joint 1 while armed.
+fn spawn_controller(cell: &str, id: u64, stop: &Arc<AtomicBool>) -> JoinHandle<()> {
+    let (cell, stop) = (cell.to_owned(), Arc::clone(stop));
+    std::thread::spawn(move || {
+        let ipc = Ipc::new(false).unwrap();
+        let svc = |d: &str, s: &str| ipc::service_name(&cell, d, s).unwrap();
+        let hb = ipc
+            .publisher::<HeartbeatMsg>(&svc("controller", "heartbeat"))
+            .unwrap();
+        let cmd = ipc
+            .publisher::<ArmCommandMsg>(&svc("arm", "command"))
+            .unwrap();
+        let safety = ipc
+            .subscriber::<SafetyStateMsg>(&svc("daemon", "safety"))
+            .unwrap();
+        let (mut state, mut was_armed) = (None::<SafetyStateMsg>, false);
+        let mut seq = 0;
+        while !stop.load(Ordering::Relaxed) {
+            seq += 1;
+            if let Some(m) = safety.latest().unwrap() {
+                state = Some(m);
+            }
+            let armed = state.is_some_and(|s| s.state == SAFETY_ARMED && s.controller_id == id);
+            was_armed |= armed;
+            let epoch = match state {
+                Some(s) if s.state == SAFETY_SAFE && !was_armed => s.epoch,
+                _ => 0,
+            };
+            hb.publish(HeartbeatMsg::new(id, seq, epoch)).unwrap();
+            if armed {
+                cmd.publish(ArmCommandMsg::new(id, seq, ARM_MODE_VELOCITY, &[JOG, 0.0]))
+                    .unwrap();
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    })
+}
+
+fn status(cell: &str) -> String {
+    let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(["status", "--name", cell])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout).into_owned();
+    assert!(o.status.success(), "{out}");
+    out
+}
+
+struct Client {
+    safety: hotcell_runtime::ipc::Sub<SafetyStateMsg>,
+    joints: hotcell_runtime::ipc::Sub<JointStatesMsg>,
+}
+
+/// Arms the cell with a controller thread and checks joint 1 moves:
+/// returns the armed state.
+fn arm_and_jog(c: &Client, cell: &str, id: u64, stop: &Arc<AtomicBool>) -> SafetyStateMsg {
+    let first = wait_for("the first safety state", || c.safety.latest().unwrap());
+    assert_eq!(first.state, SAFETY_SAFE);
+    assert_eq!(first.reason, SafeReason::Startup.code());
+    let start = wait_for("joint states", || c.joints.latest().unwrap());
+    assert_eq!(start.count, 2);
+    // The emulated drives start where the simulated arm's joints do.
+    assert!(
+        (start.position[0] - 0.3).abs() < 0.01,
+        "{:?}",
+        start.position
+    );
+    assert!(
+        (start.position[1] + 0.2).abs() < 0.01,
+        "{:?}",
+        start.position
+    );
+    let _controller = spawn_controller(cell, id, stop);
+    let armed = wait_for("the controller to arm the cell", || {
+        c.safety
+            .latest()
+            .unwrap()
+            .filter(|m| m.state == SAFETY_ARMED)
+    });
+    assert_eq!(armed.controller_id, id, "{}", armed.text());
+    // The command reaches the emulated drive, which moves the joint: read
+    // back through its TPDOs and the daemon.
+    let moving = wait_for("joint 1 to move", || {
+        c.joints
+            .latest()
+            .unwrap()
+            .filter(|m| m.position[0] - start.position[0] > 0.03)
+    });
+    assert!(
+        moving.velocity[0] > 0.0 && moving.velocity[0] <= JOG + 0.05,
+        "{:?}",
+        moving.velocity
+    );
+    assert!(
+        (moving.position[1] - start.position[1]).abs() < 0.01,
+        "joint 2 holds"
+    );
+    let s = status(cell);
+    assert!(s.contains("safety: ARMED"), "{s}");
+    armed
+}
+
+/// The safe state entered after `after` (a cycle seen once the fault was
+/// made), for `reason` naming `device`, within `bound` cycles.
+fn tripped(c: &Client, after: u64, armed: u64, bound: u64) -> SafetyStateMsg {
+    let t = wait_for("the safe state", || {
+        c.safety
+            .latest()
+            .unwrap()
+            .filter(|m| m.state == SAFETY_SAFE && m.since_cycle > armed)
+    });
+    let late = t.since_cycle.saturating_sub(after);
+    assert!(
+        late <= bound,
+        "safe {late} cycles after the fault (bound {bound}): {}",
+        t.text()
+    );
+    t
+}
+
+#[test]
+fn the_daemon_hosts_canopen_drives_and_a_netft_and_a_dead_sensor_trips_the_cell() {
+    let _serial = serial();
+    let rig = CanRig::start();
+    let (netft_child, address) = spawn_netft();
+    let dir = temp_dir("netft");
+    let cell = format!("real-run-{}", std::process::id());
+    let config = dir.join("cell.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "{}{}{}",
+            header(&cell),
+            canopen_arm(&rig.path, "[1, 2]"),
+            netft(&address)
+        ),
+    )
+    .unwrap();
+    let stderr = dir.join("stderr.txt");
+    let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
+
+    let ipc = Ipc::new(false).unwrap();
+    let svc = |d: &str, s: &str| ipc::service_name(&cell, d, s).unwrap();
+    let c = Client {
+        safety: ipc.subscriber(&svc("daemon", "safety")).unwrap(),
+        joints: ipc.subscriber(&svc("arm", "joint_states")).unwrap(),
+    };
+    let wrench = ipc
+        .subscriber::<ForceSampleMsg>(&svc("wrist-ft", "wrench"))
+        .unwrap();
+    // The Net F/T's stream through the daemon: fresh samples.
+    let w1 = wait_for("a wrench", || wrench.latest().unwrap());
+    let w2 = wait_for("a newer wrench", || {
+        wrench
+            .latest()
+            .unwrap()
+            .filter(|m| m.sequence > w1.sequence)
+    });
+    assert!(w2.wrench.iter().all(|x| x.is_finite()), "{:?}", w2.wrench);
+    assert!(w2.stamp_ns > w1.stamp_ns);
+
+    let stop = Arc::new(AtomicBool::new(false));
+    let id = (u64::from(std::process::id()) << 24) ^ 0x00f7_0001;
+    let armed = arm_and_jog(&c, &cell, id, &stop);
+
+    // The sensor dies: the cell is safe within its read timeout and the
+    // monitor's age bound (in cycles), for a reason naming it.
+    drop(netft_child);
+    let after = c.safety.latest().unwrap().map_or(armed.cycle, |m| m.cycle);
+    let bound = ((NETFT_TIMEOUT + NETFT_MAX_AGE) / PERIOD) as u64 + 2;
+    let t = tripped(&c, after, armed.since_cycle, bound);
+    let reason = SafeReason::from_code(t.reason);
+    assert!(
+        matches!(
+            reason,
+            Some(SafeReason::DriverDead | SafeReason::StaleData | SafeReason::DriverLate)
+        ),
+        "{}",
+        t.text()
+    );
+    assert!(t.text().contains("`wrist-ft`"), "{}", t.text());
+    let s = status(&cell);
+    assert!(
+        s.contains("safety: SAFE") && s.contains("`wrist-ft`"),
+        "{s}"
+    );
+    // The arm's drives were quick-stopped: joint 1 comes to rest.
+    wait_for("joint 1 to stop", || {
+        c.joints
+            .latest()
+            .unwrap()
+            .filter(|m| m.cycle > t.since_cycle + 100 && m.velocity[0].abs() < 1e-3)
+    });
+    stop.store(true, Ordering::Relaxed);
+    let errors = stop_daemon(daemon, &mut out, &stderr);
+    eprintln!("{errors}");
+    // Everything crossed the emulated adapter.
+    let stats = rig.adapter.stats();
+    assert!(stats.sent > 100 && stats.forwarded > 100, "{stats:?}");
+}
+
+#[test]
+fn a_drive_that_stops_heartbeating_trips_the_cell_naming_the_arm() {
+    let _serial = serial();
+    let rig = CanRig::start();
+    let dir = temp_dir("mute");
+    let cell = format!("real-run-mute-{}", std::process::id());
+    let config = dir.join("cell.toml");
+    std::fs::write(
+        &config,
+        format!("{}{}", header(&cell), canopen_arm(&rig.path, "[1, 2]")),
+    )
+    .unwrap();
+    let stderr = dir.join("stderr.txt");
+    let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
+    let ipc = Ipc::new(false).unwrap();
+    let svc = |d: &str, s: &str| ipc::service_name(&cell, d, s).unwrap();
+    let c = Client {
+        safety: ipc.subscriber(&svc("daemon", "safety")).unwrap(),
+        joints: ipc.subscriber(&svc("arm", "joint_states")).unwrap(),
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    let id = (u64::from(std::process::id()) << 24) ^ 0x00f7_0002;
+    let armed = arm_and_jog(&c, &cell, id, &stop);
+
+    // Joint 2's drive goes silent: no PDOs, no heartbeat. Safe within
+    // the heartbeat's consumer timeout (cycles), naming the arm or its
+    // joint.
+    rig.mute.store(true, Ordering::Relaxed);
+    let after = c.safety.latest().unwrap().map_or(armed.cycle, |m| m.cycle);
+    let bound = (HEARTBEAT / PERIOD) as u64 + 10;
+    let t = tripped(&c, after, armed.since_cycle, bound);
+    let text = t.text();
+    assert!(
+        text.contains("`arm`") || text.contains("`arm-j2`"),
+        "{text}"
+    );
+    let s = status(&cell);
+    assert!(s.contains("safety: SAFE") && s.contains("`arm"), "{s}");
+    stop.store(true, Ordering::Relaxed);
+    let errors = stop_daemon(daemon, &mut out, &stderr);
+    eprintln!("{errors}");
+}
+
+#[test]
+fn a_drive_that_never_boots_refuses_the_start_naming_it() {
+    let _serial = serial();
+    let rig = CanRig::start();
+    let dir = temp_dir("noboot");
+    let cell = format!("real-run-noboot-{}", std::process::id());
+    let config = dir.join("cell.toml");
+    // Joint 2 on node 9, which nothing on the bus answers.
+    std::fs::write(
+        &config,
+        format!("{}{}", header(&cell), canopen_arm(&rig.path, "[1, 9]")),
+    )
+    .unwrap();
+    let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(["run", config.to_str().unwrap(), "--duration", "5"])
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(o.status.code(), Some(1), "{text}");
+    assert!(!text.contains("panicked"), "{text}");
+    assert!(
+        text.contains("`arm-j2` did not open") && text.contains("node 9"),
+        "{text}"
+    );
+    assert!(text.contains("refusing to start"), "{text}");
+    assert!(!text.contains("waiting for a controller"), "{text}");
+    // Simulation-only options are refused on a real cell (bad usage).
+    for flag in ["--lockstep", "--sim-control"] {
+        let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+            .args(["run", config.to_str().unwrap(), flag])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{flag}: {err}");
+        assert!(err.contains("for simulated cells only"), "{err}");
+    }
+}
