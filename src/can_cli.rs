@@ -30,7 +30,7 @@ use hotcell_can::canopen::pdo::{
 use hotcell_can::canopen::{Message, NmtCommand, NmtState, NodeId, SdoAbortCode, classify};
 use hotcell_can::eds::ObjectDictionary;
 use hotcell_can::{BusState, CanBus, CanFrame, ReceivedFrame};
-use hotcell_drivers::can::{Slcan, SlcanConfig, SocketCan};
+use hotcell_drivers::can::{AsyncCan, Slcan, SlcanConfig, SocketCan};
 use hotcell_drivers::canopen::{BusIoError, SdoClient, SdoError, send_nmt};
 use hotcell_hal::MonotonicClock;
 
@@ -115,11 +115,97 @@ impl Link {
         }
     }
 
-    /// Receives until `deadline` or a frame, mapping a transport error.
-    fn next(&mut self, deadline: Instant) -> Result<Option<ReceivedFrame>, String> {
-        let left = deadline.saturating_duration_since(Instant::now());
-        self.receive(left.min(Duration::from_millis(100)))
-            .map_err(|e| format!("receiving: {}", chain(&e)))
+    /// The link on the current tokio runtime, for the commands that listen.
+    fn listen(&mut self) -> Result<Listener<'_>, String> {
+        let reactor = |e: &dyn core::error::Error| format!("listening: {}", chain(e));
+        Ok(match self {
+            Self::Socket(s) => Listener::Socket(AsyncCan::new(s).map_err(|e| reactor(&e))?),
+            Self::Slcan(s) => Listener::Slcan(AsyncCan::new(&mut **s).map_err(|e| reactor(&e))?),
+        })
+    }
+}
+
+/// A [`Link`] driven from tokio ([`AsyncCan`]): the same frames, stamps and
+/// errors, awaited instead of polled.
+enum Listener<'a> {
+    Socket(AsyncCan<&'a mut SocketCan>),
+    Slcan(AsyncCan<&'a mut Slcan<serialport::TTYPort, MonotonicClock>>),
+}
+
+impl Listener<'_> {
+    /// The next frame, mapping a transport error.
+    async fn recv(&mut self) -> Result<ReceivedFrame, String> {
+        let r = match self {
+            Self::Socket(a) => a.recv().await.map_err(|e| chain(&e)),
+            Self::Slcan(a) => a.recv().await.map_err(|e| chain(&e)),
+        };
+        r.map_err(|e| format!("receiving: {e}"))
+    }
+
+    /// Sends `frame` (waiting for room, or the adapter's acknowledgement).
+    async fn send(&mut self, frame: &CanFrame) -> Result<(), String> {
+        match self {
+            Self::Socket(a) => a.send(frame).await.map_err(|e| chain(&e)),
+            Self::Slcan(a) => a.send(frame).await.map_err(|e| chain(&e)),
+        }
+    }
+
+    /// Gives the link back to synchronous use (a SocketCAN socket blocking
+    /// again).
+    fn finish(self) -> Result<(), String> {
+        if let Self::Socket(a) = self {
+            a.into_inner()
+                .set_nonblocking(false)
+                .map_err(|e| format!("configuring the socket: {}", chain(&e)))?;
+        }
+        Ok(())
+    }
+}
+
+/// A current-thread tokio runtime for a command that listens: I/O (the
+/// link's descriptor, signals) and timers, on this thread.
+fn runtime() -> Result<tokio::runtime::Runtime, String> {
+    tokio::runtime::Builder::new_current_thread()
+        .enable_io()
+        .enable_time()
+        .build()
+        .map_err(|e| format!("starting the I/O runtime: {e}"))
+}
+
+/// SIGINT (ctrl-c) and SIGTERM, once registered.
+struct Stop {
+    int: tokio::signal::unix::Signal,
+    term: tokio::signal::unix::Signal,
+}
+
+impl Stop {
+    /// Takes SIGINT and SIGTERM over from their default (ending the
+    /// process) for the rest of the run.
+    fn new() -> Result<Self, String> {
+        use tokio::signal::unix::{SignalKind, signal};
+        let reg = |k| signal(k).map_err(|e| format!("handling signals: {e}"));
+        Ok(Self {
+            int: reg(SignalKind::interrupt())?,
+            term: reg(SignalKind::terminate())?,
+        })
+    }
+
+    /// Until either arrives (cancel-safe).
+    async fn requested(&mut self) {
+        tokio::select! {
+            _ = self.int.recv() => {}
+            _ = self.term.recv() => {}
+        }
+    }
+}
+
+/// The next tick of `t`; never without one.
+async fn tick(t: &mut Option<tokio::time::Interval>) {
+    match t {
+        Some(t) => {
+            t.tick().await;
+        }
+        None => std::future::pending().await,
     }
 }
 
@@ -605,12 +691,22 @@ fn scan(
     sdo_timeout: Duration,
 ) -> Result<ExitCode, String> {
     let mut nodes: BTreeMap<u8, Seen> = BTreeMap::new();
-    let deadline = Instant::now() + listen;
-    while Instant::now() < deadline {
-        if let Some(rf) = link.next(deadline)? {
-            note(&mut nodes, &rf);
+    // Listen for boot-ups and heartbeats until --timeout. Signals keep
+    // their default here (ctrl-c ends the scan at once, as during the SDO
+    // reads that follow).
+    runtime()?.block_on(async {
+        let mut rx = link.listen()?;
+        let until = tokio::time::sleep(listen);
+        tokio::pin!(until);
+        loop {
+            tokio::select! {
+                biased;
+                () = &mut until => break,
+                rf = rx.recv() => note(&mut nodes, &rf?),
+            }
         }
-    }
+        rx.finish()
+    })?;
     let mut rows = vec![
         [
             "NODE",
@@ -905,44 +1001,49 @@ fn dump(
     sync: Option<Duration>,
     mappings: &dump::Mappings,
 ) -> Result<ExitCode, String> {
-    // SIGINT/SIGTERM end the dump (exit 0).
-    let _ = hotcell_runtime::ipc::termination_requested();
-    let deadline = timeout.map(|t| Instant::now() + t);
-    let mut seen = 0u64;
-    let mut next_sync = sync.map(|_| Instant::now());
-    let mut out = std::io::stdout().lock();
-    while count.is_none_or(|n| seen < n) {
-        if deadline.is_some_and(|d| Instant::now() >= d)
-            || hotcell_runtime::ipc::termination_requested()
-        {
-            break;
+    // On a current-thread tokio runtime: frames, the --timeout, the SYNC
+    // period and SIGINT/SIGTERM (which end the dump, exit 0), awaited
+    // together.
+    let seen = runtime()?.block_on(async {
+        let mut stop = Stop::new()?;
+        let mut rx = link.listen()?;
+        let until = tokio::time::sleep(timeout.unwrap_or(Duration::ZERO));
+        tokio::pin!(until);
+        // The first SYNC goes out at once, then one per period.
+        let mut syncs = sync.map(tokio::time::interval);
+        let mut seen = 0u64;
+        let mut out = std::io::stdout().lock();
+        while count.is_none_or(|n| seen < n) {
+            tokio::select! {
+                biased;
+                () = stop.requested() => break,
+                () = &mut until, if timeout.is_some() => break,
+                () = tick(&mut syncs) => {
+                    rx.send(&hotcell_drivers::canopen::sync_frame())
+                        .await
+                        .map_err(|e| format!("sending SYNC: {e}"))?;
+                }
+                rf = rx.recv() => {
+                    let rf = rf?;
+                    seen += 1;
+                    let line = format!(
+                        "{:>12.6}  {}",
+                        rf.stamp.as_secs_f64(),
+                        dump::describe(&rf.frame, mappings)
+                    );
+                    if writeln!(out, "{}", line.trim_end()).is_err() {
+                        // Nobody reads any more (`| head`): done.
+                        return Ok(None);
+                    }
+                    let _ = out.flush();
+                }
+            }
         }
-        if let (Some(period), Some(at)) = (sync, next_sync)
-            && Instant::now() >= at
-        {
-            link.send(&hotcell_drivers::canopen::sync_frame())
-                .map_err(|e| format!("sending SYNC: {}", chain(&e)))?;
-            next_sync = Some(at + period);
-        }
-        let mut until = deadline.unwrap_or_else(|| Instant::now() + Duration::from_millis(100));
-        if let Some(at) = next_sync {
-            until = until.min(at);
-        }
-        let Some(rf) = link.next(until)? else {
-            continue;
-        };
-        seen += 1;
-        let line = format!(
-            "{:>12.6}  {}",
-            rf.stamp.as_secs_f64(),
-            dump::describe(&rf.frame, mappings)
-        );
-        if writeln!(out, "{}", line.trim_end()).is_err() {
-            // Nobody reads any more (`| head`): done.
-            return Ok(ExitCode::SUCCESS);
-        }
-        let _ = out.flush();
-    }
+        Ok::<_, String>(Some(seen))
+    })?;
+    let Some(seen) = seen else {
+        return Ok(ExitCode::SUCCESS);
+    };
     Ok(match count {
         Some(n) if seen < n => {
             let _ = writeln!(

@@ -5,13 +5,19 @@
 //! real time, or a cell with real backends (`hotcell::cell::real::open`,
 //! below) — in an absolute-deadline loop at the config's `physics_step`
 //! (1 kHz for the reference cell), and every cycle:
-//! publishes every arm's joint states, every force sample and the cobot's
-//! wheel states; reads the controller's heartbeat; runs the safety
+//! publishes every arm's joint states, every force sample, the cobot's
+//! wheel states, every pan/tilt unit's and projector's state; reads the
+//! controller's heartbeat; runs the safety
 //! supervisor; applies the armed controller's commands through the limit
 //! decorators; publishes the safety state (and every 10 cycles the loop
-//! statistics). The service names and message layouts are those of
+//! statistics); takes the armed controller's tare, pan/tilt, projector and
+//! grab requests and answers each at once (a grab's frame is written into a
+//! loaned image sample). The service names and message layouts are those of
 //! `hotcell_runtime::ipc` (see `runtime/README.md`). Nothing in the loop
-//! blocks on I/O: the loop prints only on safety transitions.
+//! blocks on I/O: a grab is submitted to the camera's driver task and its
+//! frame published in the cycle it is there (given up on after 1 s); only
+//! in lockstep does the loop wait for it (up to the lockstep timeout, the
+//! clock holding). The loop prints only on safety transitions.
 //!
 //! Every device's driver runs in its own task (thread,
 //! `hotcell_runtime::driver_task`): the loop hands it the cycle's read or
@@ -59,28 +65,32 @@ use std::sync::mpsc;
 
 use anyhow::Context as _;
 use hotcell::cell::real::{
-    self, ArmDevice, CanBusHandle, CylinderDevice, ForceSensorDevice, ProjectorDevice, RealCell,
-    WheelDevice,
+    self, ArmDevice, CameraDevice, CanBusHandle, CylinderDevice, ForceSensorDevice, PanTiltDevice,
+    ProjectorDevice, RealCell, WheelDevice,
 };
 use hotcell::cell::{self, Inventory, SimCellHandle};
 use hotcell::config;
+use hotcell_hal::camera::{Camera as _, OwnedFrame};
 use hotcell_hal::cylinder::{CylinderLimits, PowerCylinder};
 use hotcell_hal::digital::DigitalInput;
 use hotcell_hal::force::{ForceSensor, ForceSensorBias as _};
 use hotcell_hal::limit::Clamped;
+use hotcell_hal::pantilt::{PanTilt, PanTiltLimits, PanTiltPair, PanTiltState};
 use hotcell_hal::projector::Projector;
 use hotcell_hal::servo::{Arm, ArmPosition, ArmVelocity, JointLimits, JointState};
 use hotcell_hal::wheel::{SteeredWheel, SteeringLimits};
 use hotcell_hal::{Clock as _, ErrorKind, MonotonicClock, Timestamp};
 use hotcell_runtime::driver_task::{DriverTask, Poll};
 use hotcell_runtime::ipc::{
-    self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, CONTROL_DRIVER_HANG,
-    CONTROL_DRIVER_KILL, CONTROL_ESTOP_PRESS, CONTROL_ESTOP_RELEASE, CONTROL_INJECT_FAULT,
-    CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CobotCommandMsg, CycleDoneMsg, ESTOP_ENGAGE,
-    ESTOP_RESET, EStopMsg, FAULT_DEVICE, FAULT_DISCONNECT, FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT,
-    ForceSampleMsg, ForceTareMsg, HeartbeatMsg, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS,
-    Message, Pub, SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg, SimControlMsg, SimToolPoseMsg, Sub,
-    WheelStatesMsg,
+    self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, COMMAND_APPLIED, COMMAND_FAILED,
+    CONTROL_DRIVER_HANG, CONTROL_DRIVER_KILL, CONTROL_ESTOP_PRESS, CONTROL_ESTOP_RELEASE,
+    CONTROL_INJECT_FAULT, CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CameraGrabMsg,
+    CobotCommandMsg, CycleDoneMsg, ESTOP_ENGAGE, ESTOP_RESET, EStopMsg, FAULT_DEVICE,
+    FAULT_DISCONNECT, FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT, ForceSampleMsg, ForceTareMsg,
+    HeartbeatMsg, ImageHeaderMsg, ImagePub, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS, Message,
+    PANTILT_HALT, PANTILT_MOVE_BY, PANTILT_MOVE_TO, PanTiltCommandMsg, PanTiltStateMsg,
+    ProjectorCommandMsg, ProjectorStateMsg, Pub, SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg,
+    SimControlMsg, SimToolPoseMsg, Sub, WheelStatesMsg,
 };
 use hotcell_runtime::periodic::{MonotonicLoopClock, Periodic};
 use hotcell_runtime::record::{BackgroundRecorder, Recorder, Topic};
@@ -191,6 +201,13 @@ enum Reply {
     Wrench(hotcell_hal::force::WrenchSample),
     Wheel(hotcell_hal::wheel::SteeringState),
     Cylinder(hotcell_hal::cylinder::CylinderState),
+    PanTilt(PanTiltState),
+    Enabled(bool),
+    Frame(OwnedFrame),
+    /// A command was applied (or refused by the device); the state after.
+    Commanded(bool, Option<PanTiltState>),
+    /// A projector was switched (or refused); whether it is on.
+    Switched(bool, bool),
 }
 
 fn fail<E: hotcell_hal::Error + 'static>(e: &E) -> (ErrorKind, String) {
@@ -205,6 +222,46 @@ type ForceTask = DriverTask<ForceSensorDevice, Outcome>;
 type WheelTask = DriverTask<Clamped<WheelDevice, SteeringLimits>, Outcome>;
 type CylinderTask = DriverTask<Clamped<CylinderDevice, CylinderLimits>, Outcome>;
 type ProjectorTask = DriverTask<ProjectorDevice, Outcome>;
+type PanTiltTask = DriverTask<Clamped<PanTiltDevice, PanTiltLimits>, Outcome>;
+type CameraTask = DriverTask<CameraDevice, Outcome>;
+
+/// A pan/tilt unit: `<unit>/state` every cycle, `<unit>/command` applied
+/// when it arrives (the state then republished acknowledging it).
+struct PanTiltPort {
+    task: PanTiltTask,
+    state_pub: Pub<PanTiltStateMsg>,
+    command_sub: Sub<PanTiltCommandMsg>,
+    /// The last command taken: sequence and outcome.
+    acked: (u64, u32),
+    /// A command its driver was too busy to take (taken next cycle).
+    held: Option<PanTiltCommandMsg>,
+    name: usize,
+    topics: Option<(Topic, Topic)>,
+}
+
+/// A projector's services (its task is in `Daemon::projectors`, same
+/// index): `<projector>/state` every cycle, `<projector>/command`.
+struct ProjectorIo {
+    state_pub: Pub<ProjectorStateMsg>,
+    command_sub: Sub<ProjectorCommandMsg>,
+    acked: (u64, u32),
+    held: Option<ProjectorCommandMsg>,
+    topics: Option<(Topic, Topic)>,
+}
+
+/// A camera: grabbed on request (`<camera>/grab`), the frame published on
+/// `<camera>/image`.
+struct CameraPort {
+    task: CameraTask,
+    grab_sub: Sub<CameraGrabMsg>,
+    image_pub: ImagePub,
+    held: Option<CameraGrabMsg>,
+    /// Free-running: the grab submitted and not yet answered (who asked,
+    /// and since when).
+    in_flight: Option<((u64, u64), Instant)>,
+    name: usize,
+    topics: Option<(Topic, Topic)>,
+}
 
 struct ArmPort {
     task: ArmTask,
@@ -348,6 +405,20 @@ impl Source<'_> {
         })
     }
 
+    fn pan_tilt(&mut self, name: &str) -> anyhow::Result<PanTiltDevice> {
+        Ok(match self {
+            Self::Sim(c) => PanTiltDevice::Sim(c.sim().pan_tilt(name)?),
+            Self::Real(c) => c.take_pan_tilt(name)?,
+        })
+    }
+
+    fn camera(&mut self, name: &str) -> anyhow::Result<CameraDevice> {
+        Ok(match self {
+            Self::Sim(c) => CameraDevice::Sim(c.sim().camera(name)?),
+            Self::Real(c) => c.take_camera(name)?,
+        })
+    }
+
     fn projector(&mut self, name: &str) -> anyhow::Result<ProjectorDevice> {
         Ok(match self {
             Self::Sim(c) => ProjectorDevice::Sim(c.sim().projector(name)?),
@@ -484,8 +555,15 @@ struct Daemon {
     forces: Vec<ForcePort>,
     cobot: Option<CobotPort>,
     projectors: Vec<(usize, ProjectorTask)>,
+    /// Each projector's services (same order as `projectors`).
+    projector_io: Vec<ProjectorIo>,
+    pan_tilts: Vec<PanTiltPort>,
+    cameras: Vec<CameraPort>,
     /// How long a phase of the loop waits for its driver tasks' replies.
     reply_wait: Duration,
+    /// How long a camera grab may take before it is answered as failed
+    /// (free-running, the loop goes on meanwhile; in lockstep it waits).
+    grab_wait: Duration,
     /// How long the safe-state and arming phases wait for them: the
     /// reply wait on a simulated cell; on a real one the drives'
     /// state-machine transitions (a few bus cycles, or an SDO exchange).
@@ -528,6 +606,53 @@ struct Daemon {
 fn rec<T: Message>(r: &mut Option<BackgroundRecorder>, topic: Option<Topic>, at: u64, msg: &T) {
     if let (Some(r), Some(t)) = (r.as_mut(), topic) {
         r.record(t, at, msg);
+    }
+}
+
+/// Where the answer to a camera grab goes.
+struct GrabOut<'a> {
+    rec: &'a mut Option<BackgroundRecorder>,
+    faults: &'a mut Vec<FaultMark>,
+    details: &'a mut [Option<String>],
+    names: &'a [String],
+    ipc_errors: &'a mut u64,
+    cycle: u64,
+    now_ns: u64,
+}
+
+impl GrabOut<'_> {
+    /// Publishes the answer to grab `who` of camera `c`: the frame, or a
+    /// failed header (the driver's error, when it gave one, marked).
+    fn answer(&mut self, c: &CameraPort, reply: Poll<Outcome>, who: (u64, u64)) {
+        match reply {
+            Poll::Ready(Ok(Reply::Frame(f))) => {
+                let h = ImageHeaderMsg::new(self.cycle, &f.meta, 0, who);
+                match c.image_pub.publish(h, &f.data) {
+                    Ok(()) => {
+                        let mut h = h;
+                        h.data_len = u32::try_from(f.data.len()).unwrap_or(u32::MAX);
+                        rec(self.rec, c.topics.map(|t| t.1), self.now_ns, &h);
+                        return;
+                    }
+                    Err(e) => {
+                        *self.ipc_errors += 1;
+                        err(
+                            &mut std::io::stderr(),
+                            format_args!("`{}`: {e}", self.names[c.name]),
+                        );
+                    }
+                }
+            }
+            Poll::Ready(Err((kind, e))) => {
+                mark(self.faults, self.details, kind, c.name, e);
+            }
+            _ => {}
+        }
+        let header = ImageHeaderMsg::failed(self.cycle, self.now_ns, who);
+        rec(self.rec, c.topics.map(|t| t.1), self.now_ns, &header);
+        if c.image_pub.publish(header, &[]).is_err() {
+            *self.ipc_errors += 1;
+        }
     }
 }
 
@@ -649,9 +774,46 @@ impl Daemon {
             })
         };
         let mut projectors = Vec::new();
+        let mut projector_io = Vec::new();
         for e in &inv.projectors {
             let dev = cell.projector(&e.name)?;
             projectors.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
+            projector_io.push(ProjectorIo {
+                state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
+                command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
+                acked: (0, COMMAND_APPLIED),
+                held: None,
+                topics: topic(&svc(&e.name, "state")?).zip(topic(&svc(&e.name, "command")?)),
+            });
+        }
+        let mut pan_tilts = Vec::new();
+        for e in &inv.pan_tilts {
+            let raw = cell.pan_tilt(&e.name)?;
+            let limits = raw.limits();
+            let dev = Clamped::pan_tilt(raw, &limits)
+                .with_context(|| format!("limits of pan/tilt unit `{}`", e.name))?;
+            pan_tilts.push(PanTiltPort {
+                task: DriverTask::spawn(&e.name, dev)?,
+                state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
+                command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
+                acked: (0, COMMAND_APPLIED),
+                held: None,
+                name: name_of(&e.name),
+                topics: topic(&svc(&e.name, "state")?).zip(topic(&svc(&e.name, "command")?)),
+            });
+        }
+        let mut cameras = Vec::new();
+        for e in &inv.cameras {
+            let dev = cell.camera(&e.name)?;
+            cameras.push(CameraPort {
+                task: DriverTask::spawn(&e.name, dev)?,
+                grab_sub: ipc.subscriber(&svc(&e.name, "grab")?)?,
+                image_pub: ipc.image_publisher(&svc(&e.name, "image")?)?,
+                held: None,
+                in_flight: None,
+                name: name_of(&e.name),
+                topics: topic(&svc(&e.name, "grab")?).zip(topic(&svc(&e.name, "image")?)),
+            });
         }
         let mut inputs = Vec::new();
         for n in estop_inputs {
@@ -672,7 +834,11 @@ impl Daemon {
             forces,
             cobot,
             projectors,
+            projector_io,
+            pan_tilts,
+            cameras,
             reply_wait,
+            grab_wait: reply_wait.max(Duration::from_secs(1)),
             transition_wait,
             buses,
             driver_deadline: driver_deadline.max(1),
@@ -739,6 +905,16 @@ impl Daemon {
                 });
             }
         }
+        for p in &mut self.pan_tilts {
+            p.task.submit(cycle, |d| {
+                d.state().map(Reply::PanTilt).map_err(|e| fail(&e))
+            });
+        }
+        for (_, p) in &mut self.projectors {
+            p.submit(cycle, |d| {
+                d.is_enabled().map(Reply::Enabled).map_err(|e| fail(&e))
+            });
+        }
         for a in &mut self.arms {
             match a.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::Joints(states))) => {
@@ -799,6 +975,32 @@ impl Daemon {
                 }
             }
         }
+        for p in &mut self.pan_tilts {
+            match p.task.wait(deadline) {
+                Poll::Ready(Ok(Reply::PanTilt(st))) => {
+                    let m = PanTiltStateMsg::new(cycle, &st, p.acked.0, p.acked.1);
+                    rec(&mut self.rec, p.topics.map(|t| t.0), self.now_ns, &m);
+                    if p.state_pub.publish(m).is_err() {
+                        self.ipc_errors += 1;
+                    }
+                }
+                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, p.name, e),
+                _ => {}
+            }
+        }
+        for ((name, p), io) in self.projectors.iter_mut().zip(&self.projector_io) {
+            match p.wait(deadline) {
+                Poll::Ready(Ok(Reply::Enabled(on))) => {
+                    let m = ProjectorStateMsg::new(cycle, self.now_ns, on, io.acked.0, io.acked.1);
+                    rec(&mut self.rec, io.topics.map(|t| t.0), self.now_ns, &m);
+                    if io.state_pub.publish(m).is_err() {
+                        self.ipc_errors += 1;
+                    }
+                }
+                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, *name, e),
+                _ => {}
+            }
+        }
         self.driver_faults(cycle, faults);
         if let Some((_, rx)) = &self.buses {
             while let Ok(device) = rx.try_recv() {
@@ -856,6 +1058,230 @@ impl Daemon {
         }
     }
 
+    /// Takes the armed controller's pan/tilt and projector commands and
+    /// camera grabs, in that order, and applies each through its driver
+    /// task at once (as a device call in process): after a command the
+    /// device's state is published again acknowledging it
+    /// (`command_sequence`, `command_error`); a grab's frame is written
+    /// into a loaned image sample and sent (a failed grab: a header with
+    /// `error` set). Requests from anyone else are refused.
+    fn requests(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
+        let deadline = Instant::now() + self.reply_wait;
+        for p in &mut self.pan_tilts {
+            loop {
+                // A request held back (its driver was busy) goes first.
+                let cmd = match p.held.take() {
+                    Some(m) => m,
+                    None => match p.command_sub.next() {
+                        Ok(Some(m)) => {
+                            rec(&mut self.rec, p.topics.map(|t| t.1), self.now_ns, &m);
+                            m
+                        }
+                        Ok(None) => break,
+                        Err(_) => {
+                            self.ipc_errors += 1;
+                            break;
+                        }
+                    },
+                };
+                if armed != Some(cmd.controller_id) {
+                    self.refused += 1;
+                    continue;
+                }
+                // This cycle's read may still be owed (its reply is
+                // dropped); a driver still busy gets the request next time.
+                if !p.task.wait_owed(deadline) {
+                    p.held = Some(cmd);
+                    break;
+                }
+                let pair = PanTiltPair::new(cmd.pan, cmd.tilt);
+                let op = cmd.op;
+                if !p.task.submit(cycle, move |d| {
+                    let r = match op {
+                        PANTILT_MOVE_TO => d.move_to(pair),
+                        PANTILT_MOVE_BY => d.move_by(pair),
+                        PANTILT_HALT => d.halt(),
+                        _ => return Ok(Reply::Commanded(false, None)),
+                    };
+                    let applied = r.is_ok();
+                    d.state()
+                        .map(|st| Reply::Commanded(applied, Some(st)))
+                        .map_err(|e| fail(&e))
+                }) {
+                    continue;
+                }
+                match p.task.wait(deadline) {
+                    Poll::Ready(Ok(Reply::Commanded(applied, st))) => {
+                        if !applied {
+                            self.refused += 1;
+                        }
+                        p.acked = (
+                            cmd.sequence,
+                            if applied {
+                                COMMAND_APPLIED
+                            } else {
+                                COMMAND_FAILED
+                            },
+                        );
+                        if let Some(st) = st {
+                            let m = PanTiltStateMsg::new(cycle, &st, p.acked.0, p.acked.1);
+                            rec(&mut self.rec, p.topics.map(|t| t.0), self.now_ns, &m);
+                            if p.state_pub.publish(m).is_err() {
+                                self.ipc_errors += 1;
+                            }
+                        }
+                    }
+                    Poll::Ready(Err((kind, e))) => {
+                        mark(faults, &mut self.details, kind, p.name, e);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        for ((name, p), io) in self.projectors.iter_mut().zip(&mut self.projector_io) {
+            loop {
+                // A request held back (its driver was busy) goes first.
+                let cmd = match io.held.take() {
+                    Some(m) => m,
+                    None => match io.command_sub.next() {
+                        Ok(Some(m)) => {
+                            rec(&mut self.rec, io.topics.map(|t| t.1), self.now_ns, &m);
+                            m
+                        }
+                        Ok(None) => break,
+                        Err(_) => {
+                            self.ipc_errors += 1;
+                            break;
+                        }
+                    },
+                };
+                if armed != Some(cmd.controller_id) {
+                    self.refused += 1;
+                    continue;
+                }
+                // This cycle's read may still be owed (its reply is
+                // dropped); a driver still busy gets the request next time.
+                if !p.wait_owed(deadline) {
+                    io.held = Some(cmd);
+                    break;
+                }
+                let on = cmd.enabled != 0;
+                if !p.submit(cycle, move |d| {
+                    let applied = d.set_enabled(on).is_ok();
+                    d.is_enabled()
+                        .map(|now| Reply::Switched(applied, now))
+                        .map_err(|e| fail(&e))
+                }) {
+                    continue;
+                }
+                match p.wait(deadline) {
+                    Poll::Ready(Ok(Reply::Switched(applied, now))) => {
+                        if !applied {
+                            self.refused += 1;
+                        }
+                        io.acked = (
+                            cmd.sequence,
+                            if applied {
+                                COMMAND_APPLIED
+                            } else {
+                                COMMAND_FAILED
+                            },
+                        );
+                        let m =
+                            ProjectorStateMsg::new(cycle, self.now_ns, now, io.acked.0, io.acked.1);
+                        rec(&mut self.rec, io.topics.map(|t| t.0), self.now_ns, &m);
+                        if io.state_pub.publish(m).is_err() {
+                            self.ipc_errors += 1;
+                        }
+                    }
+                    Poll::Ready(Err((kind, e))) => {
+                        mark(faults, &mut self.details, kind, *name, e);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let grab_deadline = Instant::now() + self.grab_wait;
+        // In lockstep the loop waits for a grab (the clock holds anyway);
+        // free-running it submits the grab and takes the frame in a later
+        // cycle, so a grab never stalls the loop.
+        let lockstep = self.cycle_done_sub.is_some();
+        for c in &mut self.cameras {
+            if let Some((who, since)) = c.in_flight {
+                let reply = match c.task.try_take() {
+                    Poll::Pending if since.elapsed() < self.grab_wait => continue,
+                    // Given up on: answered as failed; the driver stays
+                    // busy until it answers.
+                    Poll::Pending => Poll::Idle,
+                    other => other,
+                };
+                c.in_flight = None;
+                let mut out = GrabOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    names: &self.names,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                out.answer(c, reply, who);
+            }
+            loop {
+                // A request held back (its driver was busy) goes first.
+                let g = match c.held.take() {
+                    Some(m) => m,
+                    None => match c.grab_sub.next() {
+                        Ok(Some(m)) => {
+                            rec(&mut self.rec, c.topics.map(|t| t.0), self.now_ns, &m);
+                            m
+                        }
+                        Ok(None) => break,
+                        Err(_) => {
+                            self.ipc_errors += 1;
+                            break;
+                        }
+                    },
+                };
+                if armed != Some(g.controller_id) {
+                    self.refused += 1;
+                    continue;
+                }
+                // This cycle's read may still be owed (its reply is
+                // dropped); a driver still busy gets the request next time.
+                if !c.task.wait_owed(deadline) {
+                    c.held = Some(g);
+                    break;
+                }
+                let who = (g.controller_id, g.sequence);
+                let submitted = c.task.submit(cycle, |d| {
+                    d.capture()
+                        .map(|f| Reply::Frame(f.to_owned_frame()))
+                        .map_err(|e| fail(&e))
+                });
+                if submitted && !lockstep {
+                    c.in_flight = Some((who, Instant::now()));
+                    break;
+                }
+                let reply = if submitted {
+                    c.task.wait(grab_deadline)
+                } else {
+                    Poll::Idle
+                };
+                let mut out = GrabOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    names: &self.names,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                out.answer(c, reply, who);
+            }
+        }
+    }
+
     /// Publishes every arm's ground-truth tool pose (`<arm>/sim_tool_pose`,
     /// with `--sim-control` only) at this cycle's sensing instant.
     fn tool_poses(&mut self, cell: &SimCellHandle, cycle: u64) {
@@ -892,6 +1318,20 @@ impl Daemon {
         }
         for (name, p) in &mut self.projectors {
             task_fault(p, *name, cycle, dl, faults);
+        }
+        for p in &mut self.pan_tilts {
+            task_fault(&mut p.task, p.name, cycle, dl, faults);
+        }
+        // A camera is only asked on a grab: its driver is checked for its
+        // death only (with a grab in flight, by taking its answer, which
+        // `check` would drop).
+        for c in &mut self.cameras {
+            if c.in_flight.is_none() {
+                c.task.check();
+            }
+            if c.task.dead().is_some() {
+                faults.push(FaultMark::Dead(c.name));
+            }
         }
     }
 
@@ -980,6 +1420,15 @@ impl Daemon {
         for (_, p) in &self.tool_poses {
             ok &= p.update_connections();
         }
+        for p in &self.pan_tilts {
+            ok &= p.state_pub.update_connections();
+        }
+        for p in &self.projector_io {
+            ok &= p.state_pub.update_connections();
+        }
+        for c in &self.cameras {
+            ok &= c.image_pub.update_connections();
+        }
         if !ok {
             self.ipc_errors += 1;
         }
@@ -1023,6 +1472,12 @@ impl Daemon {
             });
             asked.push((*name, ok));
         }
+        for p in &mut self.pan_tilts {
+            let ok = p.task.submit(cycle, |d| {
+                d.halt().map(|()| Reply::Done).map_err(|e| fail(&e))
+            });
+            asked.push((p.name, ok));
+        }
         let mut replies: Vec<Poll<Outcome>> = Vec::new();
         for a in &mut self.arms {
             replies.push(a.task.wait(deadline));
@@ -1037,6 +1492,9 @@ impl Daemon {
         }
         for (_, p) in &mut self.projectors {
             replies.push(p.wait(deadline));
+        }
+        for p in &mut self.pan_tilts {
+            replies.push(p.task.wait(deadline));
         }
         let mut out = std::io::stderr();
         for ((name, submitted), reply) in asked.into_iter().zip(replies) {
@@ -1184,6 +1642,12 @@ impl Daemon {
         }
         if let Some((_, p)) = self.projectors.iter_mut().find(|(n, _)| is(*n)) {
             return sabotage(p, cycle, kill);
+        }
+        if let Some(p) = self.pan_tilts.iter_mut().find(|p| is(p.name)) {
+            return sabotage(&mut p.task, cycle, kill);
+        }
+        if let Some(c) = self.cameras.iter_mut().find(|c| is(c.name)) {
+            return sabotage(&mut c.task, cycle, kill);
         }
         false
     }
@@ -1485,6 +1949,7 @@ fn free_running(
         core.supervise(d, heartbeat, estop.as_deref());
         d.command(core.cycle, core.armed(), &mut core.pending);
         d.tares(core.cycle, core.armed(), &mut core.pending);
+        d.requests(core.cycle, core.armed(), &mut core.pending);
         core.publish(d);
         if core.stopping(d, ipc::termination_requested()) {
             return Ok(());
@@ -1537,6 +2002,7 @@ fn lockstep(
                 refreshed = Instant::now();
             }
             d.tares(core.cycle, core.armed(), &mut core.pending);
+            d.requests(core.cycle, core.armed(), &mut core.pending);
             if let Some(c) = core.armed()
                 && d.cycle_done(c, core.cycle)
             {

@@ -7,8 +7,7 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
-use std::io::BufRead as _;
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Command, Output};
 
 use hotcell_can::eds::{CIA401_IO_EDS, CIA402_DRIVE_EDS, ObjectDictionary};
 
@@ -18,42 +17,15 @@ const DRIVE_EDS: &str = concat!(
 );
 const IO_EDS: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/can/eds/hotcell-cia401-io.eds");
 
-/// A running `hotcell emulate …`, killed on drop.
-struct Emulator {
-    child: Child,
-    first_line: String,
-}
+#[path = "support/emulator.rs"]
+mod emulator;
+
+use emulator::Emulator;
 
 impl Emulator {
-    fn spawn(args: &[&str]) -> Self {
-        let mut child = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-            .args(args)
-            .stdout(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut first_line = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut first_line)
-            .unwrap();
-        Self {
-            child,
-            first_line: first_line.trim().to_owned(),
-        }
-    }
-
     /// The pty of `--slcan` without a port.
     fn pty(&self) -> String {
-        self.first_line
-            .strip_prefix("pty: ")
-            .unwrap_or_else(|| panic!("no pty line: {}", self.first_line))
-            .to_owned()
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        self.after("pty: ")
     }
 }
 
@@ -74,6 +46,34 @@ fn out(o: &Output) -> String {
 
 fn err(o: &Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+/// The command failed (exit 1: the device or the bus said no) with
+/// `what` on stderr.
+fn refused(o: &Output, what: &str) {
+    let e = err(o);
+    assert_eq!(o.status.code(), Some(1), "{e}");
+    assert!(e.contains(what), "`{what}` not in: {e}");
+}
+
+/// Reading what node `node` does not have fails with its SDO abort: the
+/// object `missing` (sub-index 0), and sub-index `sub` of object `index`.
+fn missing_entries_abort(at: &[&str], node: &str, missing: &str, [index, sub]: [&str; 2]) {
+    let o = can(at, &["sdo", "read", node, missing, "0"]);
+    refused(
+        &o,
+        "abort 0x06020000: object does not exist in the object dictionary",
+    );
+    let o = can(at, &["sdo", "read", node, index, sub]);
+    refused(&o, "abort 0x06090011: sub-index does not exist");
+}
+
+/// `dump` of six frames, a SYNC every 50 ms, decoded as `decode` says
+/// (`--eds NODE=FILE` or `--read-mappings NODE`).
+fn sync_dump(at: &[&str], decode: [&str; 2]) -> String {
+    let mut args = vec!["dump", "--count", "6", "--timeout", "30", "--sync", "0.05"];
+    args.extend(decode);
+    ok(&can(at, &args))
 }
 
 fn ok(o: &Output) -> String {
@@ -161,20 +161,7 @@ fn commissioning_an_emulated_cia402_drive_over_slcan() {
     assert_eq!(ok(&o).trim(), "-12345");
 
     // The device says no: exit 1, the abort code and its name on stderr.
-    let o = can(at, &["sdo", "read", "5", "0x1234", "0"]);
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(
-        err(&o).contains("abort 0x06020000: object does not exist in the object dictionary"),
-        "{}",
-        err(&o)
-    );
-    let o = can(at, &["sdo", "read", "5", "0x1018", "9"]);
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(
-        err(&o).contains("abort 0x06090011: sub-index does not exist"),
-        "{}",
-        err(&o)
-    );
+    missing_entries_abort(at, "5", "0x1234", ["0x1018", "9"]);
     // No answer at all (no node 6): exit 1 too.
     let o = can(
         at,
@@ -186,8 +173,7 @@ fn commissioning_an_emulated_cia402_drive_over_slcan() {
         at,
         &["sdo", "write", "5", "0x6041", "0", "1", "--type", "u16"],
     );
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(err(&o).contains("abort 0x06010002: attempt to write a read only object"));
+    refused(&o, "abort 0x06010002: attempt to write a read only object");
     // Bad arguments: exit 2, nothing sent.
     let o = can(
         at,
@@ -255,21 +241,7 @@ fn commissioning_an_emulated_cia402_drive_over_slcan() {
     // Operational, the drive answers SYNC with its TPDOs: decoded through
     // the EDS's default mapping, or through the mapping read by SDO.
     let eds_arg = format!("5={DRIVE_EDS}");
-    let o = can(
-        at,
-        &[
-            "dump",
-            "--count",
-            "6",
-            "--timeout",
-            "30",
-            "--sync",
-            "0.05",
-            "--eds",
-            &eds_arg,
-        ],
-    );
-    let text = ok(&o);
+    let text = sync_dump(at, ["--eds", &eds_arg]);
     assert!(
         text.lines().any(|l| l.contains(" 185 [7] ")
             && l.contains("TPDO1 node 5: Statusword=")
@@ -281,21 +253,7 @@ fn commissioning_an_emulated_cia402_drive_over_slcan() {
             .any(|l| l.contains("TPDO2 node 5: Velocity actual value=0 Torque actual value=0")),
         "{text}"
     );
-    let o = can(
-        at,
-        &[
-            "dump",
-            "--count",
-            "6",
-            "--timeout",
-            "30",
-            "--sync",
-            "0.05",
-            "--read-mappings",
-            "5",
-        ],
-    );
-    let text = ok(&o);
+    let text = sync_dump(at, ["--read-mappings", "5"]);
     assert!(
         text.lines().any(
             |l| l.contains("TPDO1 node 5: 6041:00=") && l.contains(" 6064:00=0 (0x0) 6061:00=")
@@ -324,8 +282,7 @@ fn an_emulated_cia401_io_node_serves_its_inputs_and_outputs() {
         at,
         &["sdo", "write", "9", "0x6000", "1", "1", "--eds", IO_EDS],
     );
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(err(&o).contains("abort 0x06010002"), "{}", err(&o));
+    refused(&o, "abort 0x06010002");
     // Digital outputs: written and read back.
     ok(&can(
         at,
@@ -333,22 +290,9 @@ fn an_emulated_cia401_io_node_serves_its_inputs_and_outputs() {
     ));
     let o = can(at, &["sdo", "read", "9", "0x6200", "1", "--eds", IO_EDS]);
     assert_eq!(ok(&o).trim(), "5 (0x05)");
-    // An object the node does not have.
-    let o = can(at, &["sdo", "read", "9", "0x2FFF", "0"]);
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(
-        err(&o).contains("abort 0x06020000: object does not exist in the object dictionary"),
-        "{}",
-        err(&o)
-    );
-    // A sub-index the outputs object does not have.
-    let o = can(at, &["sdo", "read", "9", "0x6200", "0x7F"]);
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(
-        err(&o).contains("abort 0x06090011: sub-index does not exist"),
-        "{}",
-        err(&o)
-    );
+    // An object the node does not have; a sub-index the outputs object
+    // does not have.
+    missing_entries_abort(at, "9", "0x2FFF", ["0x6200", "0x7F"]);
 }
 
 #[test]
@@ -497,8 +441,7 @@ fn emulated_drive_on_vcan_is_scanned_and_read_over_socketcan() {
     let o = can(at, &["sdo", "read", "7", "0x1000", "0", "--eds", DRIVE_EDS]);
     assert_eq!(ok(&o).trim(), "131474 (0x00020192)");
     let o = can(at, &["sdo", "read", "7", "0x1234", "0"]);
-    assert_eq!(o.status.code(), Some(1), "{}", err(&o));
-    assert!(err(&o).contains("abort 0x06020000"), "{}", err(&o));
+    refused(&o, "abort 0x06020000");
     let o = can(at, &["dump", "--count", "2", "--timeout", "30"]);
     assert!(
         ok(&o)

@@ -5,20 +5,20 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
+#[path = "support/emulator.rs"]
+mod emulator;
+#[path = "support/output.rs"]
+mod output;
+
+use emulator::Emulator;
+use output::text;
+
 fn hotcell(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_hotcell"))
         .args(args)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn temp_config(name: &str, extra: &str) -> PathBuf {
@@ -183,50 +183,13 @@ fn devices_of_a_real_cell_are_listed_not_opened() {
     assert!(l.contains("pass"), "{l}");
 }
 
-/// A running `hotcell emulate …`, killed on drop.
-struct Emulator {
-    child: std::process::Child,
-    first_line: String,
-}
-
-impl Emulator {
-    fn spawn(args: &[&str]) -> Self {
-        use std::io::BufRead as _;
-        let mut child = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-            .args(args)
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut first_line = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut first_line)
-            .unwrap();
-        Self {
-            child,
-            first_line: first_line.trim().to_owned(),
-        }
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
 #[test]
 fn emulate_netft_streams_to_the_real_driver() {
     use hotcell_drivers::netft::{NetFt, NetFtConfig};
     use hotcell_hal::force::{ForceSensor as _, ForceSensorBias as _};
 
     let emu = Emulator::spawn(&["emulate", "netft", "--bind", "127.0.0.1:0"]);
-    let addr = emu
-        .first_line
-        .strip_prefix("netft: ")
-        .unwrap_or_else(|| panic!("{}", emu.first_line))
-        .parse()
-        .unwrap();
+    let addr = emu.after("netft: ").parse().unwrap();
     let mut ft = NetFt::open(NetFtConfig {
         address: addr,
         timeout: std::time::Duration::from_secs(2),

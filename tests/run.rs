@@ -299,14 +299,12 @@ use hotcell_runtime::record::Recording;
 /// `hotcell run` on the sim cell as `cell`, with `extra` arguments; returns
 /// once it is waiting for a controller.
 fn start_daemon(cell: &str, extra: &[&str]) -> (Child, BufReader<std::process::ChildStdout>) {
-    let mut args = vec![
-        "run",
-        "config/sim-cell.toml",
-        "--name",
-        cell,
-        "--heartbeat-deadline",
-        "20",
-    ];
+    let mut args = vec!["run", "config/sim-cell.toml", "--name", cell];
+    // The heartbeat deadline is generous by default here (the tests share
+    // the machine); a test of the heartbeat sets its own.
+    if !extra.contains(&"--heartbeat-deadline") {
+        args.extend_from_slice(&["--heartbeat-deadline", "20"]);
+    }
     // As the heartbeat deadline, the drivers' is generous by default here
     // (the tests share the machine); a test of the driver deadline sets it.
     if !extra.contains(&"--driver-deadline") {
@@ -1420,4 +1418,264 @@ fn teleauto_controller_process() {
         .collect();
     eprintln!("out of process: {:?}", run.metrics);
     println!("metrics {}", fields.join(" "));
+}
+
+// ---------------------------------------------------------------------------
+// Pan/tilt units, projectors and cameras over iceoryx2.
+// ---------------------------------------------------------------------------
+
+use hotcell_hal::camera::{Camera as _, CameraCalibration as _, PixelFormat};
+use hotcell_hal::pantilt::{PanTilt as _, PanTiltPair};
+use hotcell_hal::projector::Projector as _;
+use hotcell_runtime::hal_backend::{IpcCamera, IpcPanTilt, IpcProjector};
+use hotcell_runtime::ipc::{ImageHeaderMsg, PanTiltCommandMsg};
+
+/// Heartbeats as `id` every millisecond on a thread of its own (a grab
+/// holds the test's thread) until the flag is set; arms the cell.
+fn heartbeat_thread(
+    cell: String,
+    id: u64,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        let ipc = Ipc::new(false).unwrap();
+        let hb = ipc
+            .publisher::<HeartbeatMsg>(
+                &ipc::service_name(&cell, "controller", "heartbeat").unwrap(),
+            )
+            .unwrap();
+        let safety = ipc
+            .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+            .unwrap();
+        let mut state = None;
+        let mut seq = 0;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            seq += 1;
+            if let Some(m) = safety.latest().unwrap() {
+                state = Some(m);
+            }
+            let epoch = match state {
+                Some(s) if s.state == SAFETY_SAFE => s.epoch,
+                _ => 0,
+            };
+            hb.publish(HeartbeatMsg::new(id, seq, epoch)).unwrap();
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    })
+}
+
+/// A client in another process moves the base pan/tilt unit, switches its
+/// projector and grabs images through the daemon: the commands are checked
+/// and acknowledged, the unit settles on the target, the images come in
+/// the camera's format with increasing sequence numbers, the projector's
+/// dots appear only with the beam on, and the recording holds every
+/// command, grab and image header.
+#[test]
+fn a_client_moves_a_pan_tilt_unit_switches_the_projector_and_grabs_images_through_the_daemon() {
+    use hotcell_hal::{Error as _, ErrorKind};
+    let _serial = serial();
+    let config =
+        hotcell::config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml"))
+            .unwrap();
+    // Limits, pattern and intrinsics as the config gives them.
+    let sim = hotcell::cell::build_sim(&config).unwrap();
+    let limits = sim.sim().pan_tilt("sl-base-pt").unwrap().limits();
+    let pattern = hotcell_hal::projector::Projector::pattern(
+        &sim.sim().projector("sl-base-projector").unwrap(),
+    )
+    .clone();
+    let mut sim_camera = sim.sim().camera("sl-base-camera").unwrap();
+    let intrinsics = hotcell_hal::camera::CameraCalibration::intrinsics(&sim_camera);
+    let format = sim_camera.format().unwrap();
+    drop(sim);
+
+    let cell = format!("sim-cell-sl-{}", std::process::id());
+    let path = target_dir().join("structured-light.mcap");
+    // The services are under test here, not the heartbeat's timing: a
+    // deadline no starved client thread misses on a loaded machine.
+    let (daemon, mut out) = start_daemon(
+        &cell,
+        &[
+            "--record",
+            path.to_str().unwrap(),
+            "--heartbeat-deadline",
+            "1000",
+        ],
+    );
+    let daemon = Reap(vec![daemon]);
+    // A Python subscriber (the PyPI package) reads the images too; it
+    // starts (a second of CPU) before the cell is armed.
+    let py = python_with_iceoryx2();
+    let script = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/python/subscribe_image.py"
+    );
+    let mut python = Command::new(&py)
+        .args([script, &cell, "sl-base-camera", "2"])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap();
+    let mut py_out = BufReader::new(python.stdout.take().unwrap());
+    let python = Reap(vec![python]);
+    read_line_containing(&mut py_out, "subscribed");
+    let id = (u64::from(std::process::id()) << 24) ^ 0x005c_a7ed;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let beat = heartbeat_thread(cell.clone(), id, std::sync::Arc::clone(&stop));
+    let ipc = Ipc::new(false).unwrap();
+    let safety = ipc
+        .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+        .unwrap();
+    wait_for("the cell armed by the client", || {
+        safety
+            .latest()
+            .unwrap()
+            .filter(|s| s.state == SAFETY_ARMED && s.controller_id == id)
+    });
+    let stale = Duration::from_secs(5);
+    let mut unit = IpcPanTilt::open(&ipc, &cell, "sl-base-pt", id, limits, stale).unwrap();
+    let mut projector =
+        IpcProjector::open(&ipc, &cell, "sl-base-projector", id, pattern.clone(), stale).unwrap();
+    let mut camera = IpcCamera::open(
+        &ipc,
+        &cell,
+        "sl-base-camera",
+        id,
+        (intrinsics, format),
+        Duration::from_secs(20),
+    )
+    .unwrap();
+    assert_eq!(camera.intrinsics(), intrinsics);
+    assert_eq!(projector.pattern(), &pattern);
+    let start = wait_for("the unit's state", || unit.state().ok());
+    assert!(
+        (start.position.pan - (-0.656)).abs() < 1e-2,
+        "the config's initial pan: {start:?}"
+    );
+
+    // Checked in the client: nothing is sent.
+    let e = unit.move_to(PanTiltPair::new(f64::NAN, 0.0)).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::InvalidCommand, "{e}");
+    let e = unit.move_to(PanTiltPair::new(3.0, 0.0)).unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::OutOfRange, "{e}");
+    let e = unit
+        .move_by(PanTiltPair::new(0.0, f64::INFINITY))
+        .unwrap_err();
+    assert_eq!(e.kind(), ErrorKind::InvalidCommand, "{e}");
+
+    // A small move, acknowledged by the daemon, settles on the target.
+    let target = PanTiltPair::new(start.position.pan + 0.02, start.position.tilt - 0.01);
+    unit.move_to(target).unwrap();
+    let settled = wait_for("the unit settled on the target", || {
+        unit.state().ok().filter(|s| {
+            s.settled
+                && (s.position.pan - target.pan).abs() < 2e-3
+                && (s.position.tilt - target.tilt).abs() < 2e-3
+        })
+    });
+    assert!(settled.stamp > start.stamp);
+
+    // Beam off, then on: a frame with the dots differs from one without.
+    let grab = |camera: &mut IpcCamera| {
+        wait_for("a frame", || match camera.capture() {
+            Ok(f) => Some((f.meta, f.data.to_vec())),
+            // The simulated camera exposes 30 frames a second: a grab
+            // inside the same frame period is refused.
+            Err(e) if e.kind() == ErrorKind::Other => None,
+            Err(e) => panic!("grab: {e}"),
+        })
+    };
+    projector.set_enabled(false).unwrap();
+    assert!(!projector.is_enabled().unwrap());
+    let (dark_meta, dark) = grab(&mut camera);
+    projector.set_enabled(true).unwrap();
+    assert!(projector.is_enabled().unwrap());
+    let (lit_meta, lit) = grab(&mut camera);
+    for m in [&dark_meta, &lit_meta] {
+        assert_eq!(m.format, format);
+        assert_eq!(m.format.pixel_format, PixelFormat::Grey8);
+        assert_eq!((m.format.width, m.format.height), (1280, 960));
+    }
+    assert_eq!(dark.len(), format.frame_len().unwrap());
+    assert!(lit_meta.sequence > dark_meta.sequence);
+    assert!(lit_meta.stamp > dark_meta.stamp);
+    let bright = |img: &[u8]| img.iter().filter(|&&p| p > 200).count();
+    assert!(
+        bright(&lit) > bright(&dark) + 50,
+        "the dots show with the beam on: {} vs {} bright pixels",
+        bright(&lit),
+        bright(&dark)
+    );
+    assert_eq!(camera.format().unwrap(), format);
+    // What Python read: the same headers and bytes.
+    let mut py_text = String::new();
+    std::io::Read::read_to_string(&mut py_out, &mut py_text).unwrap();
+    let mut python = python;
+    assert!(
+        python.0.pop().unwrap().wait().unwrap().success(),
+        "{py_text}"
+    );
+    let py_images: Vec<Vec<&str>> = py_text
+        .lines()
+        .filter(|l| l.starts_with("image ") && l.split(' ').nth(11) == Some("0"))
+        .map(|l| l.split(' ').collect())
+        .collect();
+    assert_eq!(py_images.len(), 2, "{py_text}");
+    for (f, (meta, data)) in py_images
+        .iter()
+        .zip([(&dark_meta, &dark), (&lit_meta, &lit)])
+    {
+        let sum: u64 = data.iter().map(|&b| u64::from(b)).sum();
+        let want = [
+            meta.sequence.to_string(),
+            meta.stamp.as_nanos().to_string(),
+            "1280".to_owned(),
+            "960".to_owned(),
+            meta.format.stride.to_string(),
+            "GREY".to_owned(),
+        ];
+        assert_eq!(f[2], want[0], "{f:?}");
+        assert_eq!(f[4], want[1], "{f:?}");
+        assert_eq!(&f[5..9], &want[2..6], "{f:?}");
+        assert_eq!(f[9], meta.exposure.as_nanos().to_string(), "{f:?}");
+        assert_eq!(f[10], data.len().to_string(), "{f:?}");
+        assert_eq!(f[12], sum.to_string(), "python's byte sum: {f:?}");
+    }
+    let now = wait_for("the safety state", || safety.latest().unwrap());
+    assert_eq!(
+        now.state,
+        SAFETY_ARMED,
+        "the cell stayed armed: {}",
+        now.text()
+    );
+    projector.set_enabled(false).unwrap();
+
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    beat.join().unwrap();
+    let _ = stop_daemon(daemon, &mut out);
+    let rec = Recording::read(&path).unwrap();
+    let commands = rec
+        .topic::<PanTiltCommandMsg>(&ipc::service_name(&cell, "sl-base-pt", "command").unwrap())
+        .unwrap();
+    assert_eq!(commands.len(), 1, "only the checked move was sent");
+    assert_eq!(
+        (commands[0].1.pan, commands[0].1.tilt),
+        (target.pan, target.tilt)
+    );
+    let images = rec
+        .topic::<ImageHeaderMsg>(&ipc::service_name(&cell, "sl-base-camera", "image").unwrap())
+        .unwrap();
+    let sent: Vec<_> = images.iter().filter(|(_, h)| h.error == 0).collect();
+    assert_eq!(sent.len(), 2, "{images:?}");
+    assert_eq!(sent[1].1.sequence, lit_meta.sequence);
+    assert_eq!(sent[1].1.data_len as usize, lit.len());
+    assert_eq!(sent[1].1.controller_id, id);
+    println!(
+        "moved to {target:?}, settled at {:?}; frames {} and {}: {} vs {} bright pixels",
+        settled.position,
+        dark_meta.sequence,
+        lit_meta.sequence,
+        bright(&dark),
+        bright(&lit)
+    );
 }

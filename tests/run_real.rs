@@ -20,16 +20,16 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use hotcell::cell::build_sim;
-use hotcell_can::canopen::NodeId;
-use hotcell_can::{VirtualBus, VirtualBusConfig};
 use hotcell_runtime::ipc::{
     self, ARM_MODE_VELOCITY, ArmCommandMsg, ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg,
     SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg,
 };
 use hotcell_runtime::supervisor::SafeReason;
-use hotcell_sim::emulate::cia402::{Cia402Emulator, Cia402EmulatorConfig};
-use hotcell_sim::emulate::slcan::{SlcanAdapter, SlcanAdapterConfig, SlcanAdapterHandle};
+
+#[path = "support/real_cell.rs"]
+mod real_cell;
+
+use real_cell::{CanRig, HEARTBEAT};
 
 /// The loop period (the config's `physics_step`), s.
 const PERIOD: f64 = 0.001;
@@ -41,50 +41,13 @@ const PHASE: Duration = Duration::from_secs(30);
 /// The Net F/T's read timeout and the monitor's maximum sample age, s.
 const NETFT_TIMEOUT: f64 = 0.2;
 const NETFT_MAX_AGE: f64 = 0.05;
-/// The drives' heartbeat (consumer timeout), s.
-const HEARTBEAT: f64 = 0.5;
-const ARM_NODES: [u8; 2] = [1, 2];
-const ARM_COUNTS: f64 = 1e6;
 
 fn header(name: &str) -> String {
     format!("[cell]\nname = \"{name}\"\nseed = 5\nphysics_step = {PERIOD}\n")
 }
 
-/// The arm; `@BACKEND@` is its backend.
-const ARM: &str = r#"
-[[arm]]
-name = "arm"
-world_from_base = { xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }
-flange_from_tool = { xyz = [0.0, 0.0, 0.1], rpy = [0.0, 0.0, 0.0] }
-backend = @BACKEND@
-
-[[arm.joints]]
-name = "arm-j1"
-kind = "revolute"
-a = 0.0
-alpha = 1.5707963267948966
-d = 0.1
-limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
-initial = 0.3
-
-[[arm.joints]]
-name = "arm-j2"
-kind = "revolute"
-a = 0.3
-alpha = 0.0
-d = 0.0
-limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
-initial = -0.2
-"#;
-
-fn arm(backend: &str) -> String {
-    ARM.replace("@BACKEND@", backend)
-}
-
 fn canopen_arm(port: &str, nodes: &str) -> String {
-    arm(&format!(
-        r#"{{ kind = "canopen", port = "{port}", bitrate = 1000000, node_ids = {nodes}, sync_period = 0.005, heartbeat = {HEARTBEAT}, counts_per_unit = {ARM_COUNTS:?} }}"#
-    ))
+    real_cell::arm(&real_cell::canopen_arm_backend(port, nodes))
 }
 
 fn netft(address: &str) -> String {
@@ -109,82 +72,28 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-/// The arm's CiA 402 drives on a virtual bus behind an emulated slcan
-/// adapter on a pty; their plants a simulated arm stepped in real time.
-/// `mute` silences joint 2's drive (no heartbeats, no PDOs).
-struct CanRig {
-    path: String,
-    _slave: serialport::TTYPort,
-    adapter: SlcanAdapterHandle,
+/// The arm's CiA 402 drives on the emulated bus ([`CanRig`]), their plants
+/// a simulated arm. `mute` silences joint 2's drive (no heartbeats, no
+/// PDOs).
+struct ArmRig {
+    can: CanRig,
     mute: Arc<AtomicBool>,
-    stop: Arc<AtomicBool>,
-    pacer: Option<JoinHandle<()>>,
 }
 
-impl CanRig {
+impl ArmRig {
     fn start() -> Self {
-        let text = format!("{}{}", header("rig"), arm(r#"{ kind = "sim" }"#));
-        let config = hotcell::config::parse(&text, "rig.toml").unwrap();
-        let handle = build_sim(&config).unwrap();
-        let sim = handle.sim().clone();
-        let bus = VirtualBus::new(sim.clock(), VirtualBusConfig::default());
-        let mut drives: Vec<_> = ["arm-j1", "arm-j2"]
-            .iter()
-            .zip(ARM_NODES)
-            .map(|(j, n)| {
-                Cia402Emulator::new(
-                    &bus,
-                    sim.servo(j).unwrap(),
-                    |_| {},
-                    Cia402EmulatorConfig {
-                        node: NodeId::try_new(n).unwrap(),
-                        position_counts_per_unit: ARM_COUNTS,
-                        velocity_counts_per_unit: ARM_COUNTS,
-                        rated_torque: 50.0,
-                        ..Cia402EmulatorConfig::default()
-                    },
-                )
-            })
-            .collect();
-        let (slave, adapter) = SlcanAdapter::new(&bus, SlcanAdapterConfig::default())
-            .spawn_on_pty()
-            .unwrap();
-        let path = serialport::SerialPort::name(&slave).unwrap();
-        let stop = Arc::new(AtomicBool::new(false));
+        let text = format!("{}{}", header("rig"), real_cell::arm(r#"{ kind = "sim" }"#));
+        let (sim, bus) = real_cell::sim_bus(&text);
+        let mut drives = real_cell::arm_drives(&bus, &sim);
         let mute = Arc::new(AtomicBool::new(false));
-        let (halt, muted) = (Arc::clone(&stop), Arc::clone(&mute));
-        let pacer = std::thread::spawn(move || {
-            let start = Instant::now();
-            let mut done = Duration::ZERO;
-            while !halt.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(1));
-                let now = start.elapsed();
-                sim.step(now.saturating_sub(done));
-                done = now;
-                drives[1].set_silent(muted.load(Ordering::Relaxed));
-                for d in &mut drives {
-                    d.advance(Duration::ZERO);
-                }
+        let muted = Arc::clone(&mute);
+        let can = CanRig::start(&bus, sim, move || {
+            drives[1].set_silent(muted.load(Ordering::Relaxed));
+            for d in &mut drives {
+                d.advance(Duration::ZERO);
             }
         });
-        Self {
-            path,
-            _slave: slave,
-            adapter,
-            mute,
-            stop,
-            pacer: Some(pacer),
-        }
-    }
-}
-
-impl Drop for CanRig {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.pacer.take() {
-            let _ = t.join();
-        }
-        let _ = self.adapter.disconnect();
+        Self { can, mute }
     }
 }
 
@@ -218,10 +127,13 @@ fn spawn_netft() -> (Reaped, String) {
     (Reaped(child), address)
 }
 
-fn temp_dir(what: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("hotcell-run-real-{}-{what}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+/// The cell `real-run-WHAT-PID`: its name and its config (the header,
+/// then `devices`) in `cell.toml` of the temp dir `what`.
+fn cell_config(what: &str, devices: &str) -> (String, PathBuf) {
+    let cell = format!("real-run-{what}-{}", std::process::id());
+    let config = real_cell::temp_dir("run-real", what).join("cell.toml");
+    std::fs::write(&config, format!("{}{devices}", header(&cell))).unwrap();
+    (cell, config)
 }
 
 fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
@@ -343,6 +255,17 @@ struct Client {
     joints: hotcell_runtime::ipc::Sub<JointStatesMsg>,
 }
 
+impl Client {
+    /// Subscribed to `cell`'s safety state and its arm's joint states.
+    fn subscribe(node: &Ipc, cell: &str) -> Self {
+        let svc = |d: &str, s: &str| ipc::service_name(cell, d, s).unwrap();
+        Self {
+            safety: node.subscriber(&svc("daemon", "safety")).unwrap(),
+            joints: node.subscriber(&svc("arm", "joint_states")).unwrap(),
+        }
+    }
+}
+
 /// Arms the cell with a controller thread and checks joint 1 moves:
 /// returns the armed state.
 fn arm_and_jog(c: &Client, cell: &str, id: u64, stop: &Arc<AtomicBool>) -> SafetyStateMsg {
@@ -413,32 +336,17 @@ fn tripped(c: &Client, after: u64, armed: u64, bound: u64) -> SafetyStateMsg {
 #[test]
 fn the_daemon_hosts_canopen_drives_and_a_netft_and_a_dead_sensor_trips_the_cell() {
     let _serial = serial();
-    let rig = CanRig::start();
+    let rig = ArmRig::start();
     let (netft_child, address) = spawn_netft();
-    let dir = temp_dir("netft");
-    let cell = format!("real-run-{}", std::process::id());
-    let config = dir.join("cell.toml");
-    std::fs::write(
-        &config,
-        format!(
-            "{}{}{}",
-            header(&cell),
-            canopen_arm(&rig.path, "[1, 2]"),
-            netft(&address)
-        ),
-    )
-    .unwrap();
-    let stderr = dir.join("stderr.txt");
+    let devices = canopen_arm(&rig.can.path, "[1, 2]") + &netft(&address);
+    let (cell, config) = cell_config("netft", &devices);
+    let stderr = config.with_file_name("stderr.txt");
     let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
 
     let ipc = Ipc::new(false).unwrap();
-    let svc = |d: &str, s: &str| ipc::service_name(&cell, d, s).unwrap();
-    let c = Client {
-        safety: ipc.subscriber(&svc("daemon", "safety")).unwrap(),
-        joints: ipc.subscriber(&svc("arm", "joint_states")).unwrap(),
-    };
+    let c = Client::subscribe(&ipc, &cell);
     let wrench = ipc
-        .subscriber::<ForceSampleMsg>(&svc("wrist-ft", "wrench"))
+        .subscriber::<ForceSampleMsg>(&ipc::service_name(&cell, "wrist-ft", "wrench").unwrap())
         .unwrap();
     // The Net F/T's stream through the daemon: fresh samples.
     let w1 = wait_for("a wrench", || wrench.latest().unwrap());
@@ -487,30 +395,19 @@ fn the_daemon_hosts_canopen_drives_and_a_netft_and_a_dead_sensor_trips_the_cell(
     let errors = stop_daemon(daemon, &mut out, &stderr);
     eprintln!("{errors}");
     // Everything crossed the emulated adapter.
-    let stats = rig.adapter.stats();
+    let stats = rig.can.adapter.stats();
     assert!(stats.sent > 100 && stats.forwarded > 100, "{stats:?}");
 }
 
 #[test]
 fn a_drive_that_stops_heartbeating_trips_the_cell_naming_the_arm() {
     let _serial = serial();
-    let rig = CanRig::start();
-    let dir = temp_dir("mute");
-    let cell = format!("real-run-mute-{}", std::process::id());
-    let config = dir.join("cell.toml");
-    std::fs::write(
-        &config,
-        format!("{}{}", header(&cell), canopen_arm(&rig.path, "[1, 2]")),
-    )
-    .unwrap();
-    let stderr = dir.join("stderr.txt");
+    let rig = ArmRig::start();
+    let (cell, config) = cell_config("mute", &canopen_arm(&rig.can.path, "[1, 2]"));
+    let stderr = config.with_file_name("stderr.txt");
     let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
     let ipc = Ipc::new(false).unwrap();
-    let svc = |d: &str, s: &str| ipc::service_name(&cell, d, s).unwrap();
-    let c = Client {
-        safety: ipc.subscriber(&svc("daemon", "safety")).unwrap(),
-        joints: ipc.subscriber(&svc("arm", "joint_states")).unwrap(),
-    };
+    let c = Client::subscribe(&ipc, &cell);
     let stop = Arc::new(AtomicBool::new(false));
     let id = (u64::from(std::process::id()) << 24) ^ 0x00f7_0002;
     let armed = arm_and_jog(&c, &cell, id, &stop);
@@ -537,16 +434,9 @@ fn a_drive_that_stops_heartbeating_trips_the_cell_naming_the_arm() {
 #[test]
 fn a_drive_that_never_boots_refuses_the_start_naming_it() {
     let _serial = serial();
-    let rig = CanRig::start();
-    let dir = temp_dir("noboot");
-    let cell = format!("real-run-noboot-{}", std::process::id());
-    let config = dir.join("cell.toml");
+    let rig = ArmRig::start();
     // Joint 2 on node 9, which nothing on the bus answers.
-    std::fs::write(
-        &config,
-        format!("{}{}", header(&cell), canopen_arm(&rig.path, "[1, 9]")),
-    )
-    .unwrap();
+    let (_, config) = cell_config("noboot", &canopen_arm(&rig.can.path, "[1, 9]"));
     let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
         .args(["run", config.to_str().unwrap(), "--duration", "5"])
         .output()

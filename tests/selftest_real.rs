@@ -17,20 +17,24 @@
 use core::time::Duration;
 use std::path::PathBuf;
 use std::process::{Command, Output};
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::thread::JoinHandle;
-use std::time::Instant;
 
-use hotcell::cell::build_sim;
 use hotcell_can::canopen::NodeId;
-use hotcell_can::{VirtualBus, VirtualBusConfig};
 use hotcell_hal::Timestamp;
 use hotcell_hal::camera::{Frame, FrameFormat, FrameMeta, PixelFormat};
 use hotcell_sim::emulate::cia401::{Cia401Emulator, Cia401EmulatorConfig};
 use hotcell_sim::emulate::cia402::{Cia402Emulator, Cia402EmulatorConfig};
 use hotcell_sim::emulate::motor::{CylinderMotor, WheelMotor};
-use hotcell_sim::emulate::slcan::{SlcanAdapter, SlcanAdapterConfig, SlcanAdapterHandle};
+
+#[path = "support/emulator.rs"]
+mod emulator;
+#[path = "support/output.rs"]
+mod output;
+#[path = "support/real_cell.rs"]
+mod real_cell;
+
+use emulator::Emulator;
+use output::text;
+use real_cell::CanRig;
 
 const HEADER: &str = r#"
 [cell]
@@ -38,33 +42,9 @@ name = "bench-real"
 seed = 3
 "#;
 
-/// The CAN-backed devices; `@ARM@`, `@PROJECTOR@` and `@COBOT@` are their
-/// backends.
+/// The CAN-backed devices besides the arm; `@PROJECTOR@` and `@COBOT@`
+/// are their backends.
 const CAN_DEVICES: &str = r#"
-[[arm]]
-name = "arm"
-world_from_base = { xyz = [0.0, 0.0, 0.0], rpy = [0.0, 0.0, 0.0] }
-flange_from_tool = { xyz = [0.0, 0.0, 0.1], rpy = [0.0, 0.0, 0.0] }
-backend = @ARM@
-
-[[arm.joints]]
-name = "arm-j1"
-kind = "revolute"
-a = 0.0
-alpha = 1.5707963267948966
-d = 0.1
-limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
-initial = 0.3
-
-[[arm.joints]]
-name = "arm-j2"
-kind = "revolute"
-a = 0.3
-alpha = 0.0
-d = 0.0
-limits = { position = [-3.0, 3.0], max_velocity = 1.5, max_acceleration = 6.0, max_effort = 50.0 }
-initial = -0.2
-
 [[projector]]
 name = "projector"
 mount = { world = { xyz = [0.0, 0.0, 1.0], rpy = [0.0, 0.0, 0.0] } }
@@ -139,20 +119,17 @@ const SIM_ARM: &str = r#"{ kind = "sim" }"#;
 const SIM_PROJECTOR: &str = r#"{ kind = "sim" }"#;
 const SIM_COBOT: &str = r#"{ kind = "sim", cylinder_radius = 0.02 }"#;
 
-/// Node ids: arm joints, steering drives, cylinder drive, I/O node.
-const ARM_NODES: [u8; 2] = [1, 2];
+/// Node ids (the arm's: [`real_cell::ARM_NODES`]): steering drives,
+/// cylinder drive, I/O node.
 const WHEEL_NODES: [u8; 6] = [11, 12, 13, 14, 15, 16];
 const CYLINDER_NODE: u8 = 17;
 const IO_NODE: u8 = 20;
-/// Encoder counts per rad (per rad/s): arm joints, steering, cylinder.
-const ARM_COUNTS: f64 = 1e6;
+/// Encoder counts per rad (per rad/s): steering, cylinder.
 const STEERING_COUNTS: f64 = 1e6;
 const CYLINDER_COUNTS: f64 = 1e5;
 
 fn arm_backend(port: &str, nodes: &str) -> String {
-    format!(
-        r#"{{ kind = "canopen", port = "{port}", bitrate = 1000000, node_ids = {nodes}, sync_period = 0.005, heartbeat = 0.5, counts_per_unit = {ARM_COUNTS:?} }}"#
-    )
+    real_cell::canopen_arm_backend(port, nodes)
 }
 
 fn projector_backend(port: &str) -> String {
@@ -179,177 +156,71 @@ fn shipped_eds(file: &str) -> String {
 }
 
 fn can_devices(arm: &str, projector: &str, cobot: &str) -> String {
-    CAN_DEVICES
-        .replace("@ARM@", arm)
-        .replace("@PROJECTOR@", projector)
-        .replace("@COBOT@", cobot)
+    real_cell::arm(arm)
+        + &CAN_DEVICES
+            .replace("@PROJECTOR@", projector)
+            .replace("@COBOT@", cobot)
 }
 
-/// The CAN bus of emulated nodes behind an emulated slcan adapter on a
-/// pty, their plants a simulated cell stepped in real time by a thread.
-struct CanRig {
-    path: String,
-    _slave: serialport::TTYPort,
-    adapter: SlcanAdapterHandle,
-    stop: Arc<AtomicBool>,
-    pacer: Option<JoinHandle<()>>,
-}
-
-impl CanRig {
-    fn start() -> Self {
-        let text = format!("{HEADER}{}", can_devices(SIM_ARM, SIM_PROJECTOR, SIM_COBOT));
-        let config = hotcell::config::parse(&text, "rig.toml").unwrap();
-        let handle = build_sim(&config).unwrap();
-        let sim = handle.sim().clone();
-        let bus = VirtualBus::new(sim.clock(), VirtualBusConfig::default());
-        let node = |n: u8| NodeId::try_new(n).unwrap();
-        let mut arm: Vec<_> = ["arm-j1", "arm-j2"]
-            .iter()
-            .zip(ARM_NODES)
-            .map(|(j, n)| {
-                Cia402Emulator::new(
-                    &bus,
-                    sim.servo(j).unwrap(),
-                    |_| {},
-                    Cia402EmulatorConfig {
-                        node: node(n),
-                        position_counts_per_unit: ARM_COUNTS,
-                        velocity_counts_per_unit: ARM_COUNTS,
-                        rated_torque: 50.0,
-                        ..Cia402EmulatorConfig::default()
-                    },
-                )
-            })
-            .collect();
-        let mut wheels: Vec<_> = WHEEL_NODES
-            .iter()
-            .enumerate()
-            .map(|(i, n)| {
-                Cia402Emulator::new(
-                    &bus,
-                    WheelMotor::new(sim.wheel(&format!("w{i}")).unwrap()),
-                    |_| {},
-                    Cia402EmulatorConfig {
-                        node: node(*n),
-                        position_counts_per_unit: STEERING_COUNTS,
-                        velocity_counts_per_unit: STEERING_COUNTS,
-                        ..Cia402EmulatorConfig::default()
-                    },
-                )
-            })
-            .collect();
-        let mut cylinder = Cia402Emulator::new(
-            &bus,
-            CylinderMotor::new(sim.cylinder("cyl").unwrap()),
-            |_| {},
-            Cia402EmulatorConfig {
-                node: node(CYLINDER_NODE),
-                position_counts_per_unit: CYLINDER_COUNTS,
-                velocity_counts_per_unit: CYLINDER_COUNTS,
-                ..Cia402EmulatorConfig::default()
-            },
-        );
-        let mut io = Cia401Emulator::new(
-            &bus,
-            sim.projector("projector").unwrap(),
-            Cia401EmulatorConfig {
-                node: node(IO_NODE),
-                ..Cia401EmulatorConfig::default()
-            },
-        )
-        .unwrap();
-        let (slave, adapter) = SlcanAdapter::new(&bus, SlcanAdapterConfig::default())
-            .spawn_on_pty()
-            .unwrap();
-        let path = serialport::SerialPort::name(&slave).unwrap();
-        let stop = Arc::new(AtomicBool::new(false));
-        let halt = Arc::clone(&stop);
-        // The plants in real time; the nodes send their heartbeats.
-        let pacer = std::thread::spawn(move || {
-            let start = Instant::now();
-            let mut done = Duration::ZERO;
-            while !halt.load(Ordering::Relaxed) {
-                std::thread::sleep(Duration::from_millis(1));
-                let now = start.elapsed();
-                sim.step(now.saturating_sub(done));
-                done = now;
-                for e in &mut arm {
-                    e.advance(Duration::ZERO);
-                }
-                for e in &mut wheels {
-                    e.advance(Duration::ZERO);
-                }
-                cylinder.advance(Duration::ZERO);
-                io.advance(Duration::ZERO);
-            }
-        });
-        Self {
-            path,
-            _slave: slave,
-            adapter,
-            stop,
-            pacer: Some(pacer),
+/// Every CAN node of the cell on the emulated bus ([`CanRig`]), their plants
+/// a simulated cell.
+fn can_rig() -> CanRig {
+    let text = format!("{HEADER}{}", can_devices(SIM_ARM, SIM_PROJECTOR, SIM_COBOT));
+    let (sim, bus) = real_cell::sim_bus(&text);
+    let node = |n: u8| NodeId::try_new(n).unwrap();
+    let mut arm = real_cell::arm_drives(&bus, &sim);
+    let mut wheels: Vec<_> = WHEEL_NODES
+        .iter()
+        .enumerate()
+        .map(|(i, n)| {
+            Cia402Emulator::new(
+                &bus,
+                WheelMotor::new(sim.wheel(&format!("w{i}")).unwrap()),
+                |_| {},
+                Cia402EmulatorConfig {
+                    node: node(*n),
+                    position_counts_per_unit: STEERING_COUNTS,
+                    velocity_counts_per_unit: STEERING_COUNTS,
+                    ..Cia402EmulatorConfig::default()
+                },
+            )
+        })
+        .collect();
+    let mut cylinder = Cia402Emulator::new(
+        &bus,
+        CylinderMotor::new(sim.cylinder("cyl").unwrap()),
+        |_| {},
+        Cia402EmulatorConfig {
+            node: node(CYLINDER_NODE),
+            position_counts_per_unit: CYLINDER_COUNTS,
+            velocity_counts_per_unit: CYLINDER_COUNTS,
+            ..Cia402EmulatorConfig::default()
+        },
+    );
+    let mut io = Cia401Emulator::new(
+        &bus,
+        sim.projector("projector").unwrap(),
+        Cia401EmulatorConfig {
+            node: node(IO_NODE),
+            ..Cia401EmulatorConfig::default()
+        },
+    )
+    .unwrap();
+    // The plants in real time; the nodes send their heartbeats.
+    CanRig::start(&bus, sim, move || {
+        for e in &mut arm {
+            e.advance(Duration::ZERO);
         }
-    }
-}
-
-impl Drop for CanRig {
-    fn drop(&mut self) {
-        self.stop.store(true, Ordering::Relaxed);
-        if let Some(t) = self.pacer.take() {
-            let _ = t.join();
+        for e in &mut wheels {
+            e.advance(Duration::ZERO);
         }
-        let _ = self.adapter.disconnect();
-    }
-}
-
-/// A running `hotcell emulate …`, killed on drop.
-struct Emulator {
-    child: std::process::Child,
-    first_line: String,
-}
-
-impl Emulator {
-    fn spawn(args: &[&str]) -> Self {
-        use std::io::BufRead as _;
-        let mut child = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-            .args(args)
-            .stdout(std::process::Stdio::piped())
-            .spawn()
-            .unwrap();
-        let mut first_line = String::new();
-        std::io::BufReader::new(child.stdout.take().unwrap())
-            .read_line(&mut first_line)
-            .unwrap();
-        Self {
-            child,
-            first_line: first_line.trim().to_owned(),
-        }
-    }
-
-    /// What follows `prefix` on the first line.
-    fn after(&self, prefix: &str) -> String {
-        self.first_line
-            .strip_prefix(prefix)
-            .unwrap_or_else(|| panic!("{}", self.first_line))
-            .to_owned()
-    }
-}
-
-impl Drop for Emulator {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
+        cylinder.advance(Duration::ZERO);
+        io.advance(Duration::ZERO);
+    })
 }
 
 fn temp_dir(what: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!(
-        "hotcell-selftest-real-{}-{what}",
-        std::process::id()
-    ));
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    real_cell::temp_dir("selftest-real", what)
 }
 
 /// Three 64 × 48 grey PNGs (a gradient moving right) in `dir`.
@@ -372,19 +243,19 @@ fn write_frames(dir: &std::path::Path) {
     }
 }
 
-fn selftest(config: &std::path::Path) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_hotcell"))
-        .args(["selftest", config.to_str().unwrap()])
+/// `hotcell selftest` of `text_of_config` (written to `cell.toml` in
+/// `dir`), exiting with `code`: its output (printed too).
+fn selftest(dir: &std::path::Path, text_of_config: &str, code: i32) -> String {
+    let path = dir.join("cell.toml");
+    std::fs::write(&path, text_of_config).unwrap();
+    let o: Output = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(["selftest", path.to_str().unwrap()])
         .output()
-        .unwrap()
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
+        .unwrap();
+    let t = text(&o);
+    eprintln!("{t}");
+    assert_eq!(o.status.code(), Some(code), "{t}");
+    t
 }
 
 /// The table row of `device`.
@@ -396,7 +267,7 @@ fn row<'a>(t: &'a str, device: &str) -> &'a str {
 
 #[test]
 fn selftest_opens_and_passes_every_real_device() {
-    let rig = CanRig::start();
+    let rig = can_rig();
     let flir = Emulator::spawn(&["emulate", "ptu-flir"]);
     let pelco = Emulator::spawn(&["emulate", "pelco-d"]);
     let netft = Emulator::spawn(&["emulate", "netft", "--bind", "127.0.0.1:0"]);
@@ -427,12 +298,7 @@ fn selftest_opens_and_passes_every_real_device() {
             .replace("@NETFT@", &netft.after("netft: "))
             .replace("@FRAMES@", frames.to_str().unwrap())
     );
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text_of_config).unwrap();
-    let o = selftest(&path);
-    let t = text(&o);
-    eprintln!("{t}");
-    assert_eq!(o.status.code(), Some(0), "{t}");
+    let t = selftest(&dir, &text_of_config, 0);
     // Arm + 2 joints, 2 pan/tilts, projector, camera, force sensor, 6
     // wheels, the cylinder: every one real, on one CAN bus.
     assert!(t.contains("selftest: all 15 devices passed"), "{t}");
@@ -459,7 +325,7 @@ fn selftest_opens_and_passes_every_real_device() {
 
 #[test]
 fn a_missing_port_and_a_node_that_never_boots_fail_by_name() {
-    let rig = CanRig::start();
+    let rig = can_rig();
     let dir = temp_dir("missing");
     let missing_tty = dir.join("no-such-tty");
     let missing_slcan = dir.join("no-such-slcan");
@@ -478,12 +344,7 @@ fn a_missing_port_and_a_node_that_never_boots_fail_by_name() {
             .unwrap()
             .replace("@FLIR@", missing_tty.to_str().unwrap())
     );
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text_of_config).unwrap();
-    let o = selftest(&path);
-    let t = text(&o);
-    eprintln!("{t}");
-    assert_eq!(o.status.code(), Some(1), "{t}");
+    let t = selftest(&dir, &text_of_config, 1);
     assert!(!t.contains("panicked"), "{t}");
     let r = row(&t, "arm-j2");
     assert!(
@@ -519,7 +380,7 @@ fn a_missing_port_and_a_node_that_never_boots_fail_by_name() {
 
 #[test]
 fn nodes_that_do_not_fit_their_eds_fail_by_name() {
-    let rig = CanRig::start();
+    let rig = can_rig();
     let dir = temp_dir("eds");
     // The drives' EDS says another product; the I/O node's does not parse.
     // Both relative to the config file.
@@ -542,12 +403,7 @@ fn nodes_that_do_not_fit_their_eds_fail_by_name() {
             SIM_COBOT
         )
     );
-    let path = dir.join("cell.toml");
-    std::fs::write(&path, text_of_config).unwrap();
-    let o = selftest(&path);
-    let t = text(&o);
-    eprintln!("{t}");
-    assert_eq!(o.status.code(), Some(1), "{t}");
+    let t = selftest(&dir, &text_of_config, 1);
     assert!(!t.contains("panicked"), "{t}");
     for joint in ["arm-j1", "arm-j2"] {
         let r = row(&t, joint);

@@ -69,11 +69,73 @@ pub(crate) fn serial_opener(
     }
 }
 
+/// Whether `e` says the serial link is gone (the adapter unplugged, the
+/// far end of a pty closed): the driver marks the link lost and re-opens.
+pub(crate) fn is_disconnect(e: &io::Error) -> bool {
+    use io::ErrorKind as K;
+    matches!(
+        e.kind(),
+        K::BrokenPipe
+            | K::UnexpectedEof
+            | K::ConnectionReset
+            | K::ConnectionAborted
+            | K::NotConnected
+    ) || matches!(e.raw_os_error(), Some(5 | 6 | 19)) // EIO, ENXIO, ENODEV
+}
+
+/// Writes `bytes` to `port` and waits until they have left (flush).
+///
+/// `serialport`'s flush is `tcdrain`, and it reports every failure other
+/// than `EINTR` as an `Other` "flush failed" without the errno; on a tty
+/// that was open a moment ago `tcdrain` fails only when the device went
+/// away (`EIO` on a hung-up pty, `ENXIO`/`ENODEV` on an unplugged adapter,
+/// `EBADF`), so such a failure is reported as a lost link
+/// ([`io::ErrorKind::BrokenPipe`], the original kept as its source).
+///
+/// # Errors
+/// The write's error as it is; a flush error of kind `Other` as
+/// `BrokenPipe`, others as they are.
+pub(crate) fn write_and_drain<P: io::Write>(port: &mut P, bytes: &[u8]) -> io::Result<()> {
+    port.write_all(bytes)?;
+    port.flush().map_err(|e| {
+        if e.kind() == io::ErrorKind::Other && e.raw_os_error().is_none() {
+            io::Error::new(io::ErrorKind::BrokenPipe, e)
+        } else {
+            e
+        }
+    })
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
 
     use super::*;
+
+    /// A port whose writes go through and whose flush fails as
+    /// `serialport`'s does on a hung-up pty.
+    struct HungUp(io::ErrorKind);
+
+    impl io::Write for HungUp {
+        fn write(&mut self, b: &[u8]) -> io::Result<usize> {
+            Ok(b.len())
+        }
+        fn flush(&mut self) -> io::Result<()> {
+            Err(io::Error::new(self.0, "flush failed"))
+        }
+    }
+
+    #[test]
+    fn a_failed_drain_is_a_lost_link() {
+        let e = write_and_drain(&mut HungUp(io::ErrorKind::Other), b"x").unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::BrokenPipe);
+        assert!(is_disconnect(&e));
+        // A timed-out drain stays a timeout.
+        let e = write_and_drain(&mut HungUp(io::ErrorKind::TimedOut), b"x").unwrap_err();
+        assert_eq!(e.kind(), io::ErrorKind::TimedOut);
+        assert!(!is_disconnect(&e));
+        assert!(is_disconnect(&io::Error::from_raw_os_error(5)));
+    }
 
     #[test]
     fn attempts_are_rate_limited() {

@@ -181,6 +181,42 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
         }
     }
 
+    /// Takes the reply to the job the driver owes if it has arrived, however
+    /// old; never blocks. For jobs that take several cycles (a camera
+    /// grab): the loop submits, goes on, and takes the reply when it is
+    /// there.
+    pub fn try_take(&mut self) -> Poll<R> {
+        self.fresh = false;
+        if self.dead.is_some() {
+            return Poll::Dead;
+        }
+        let Some((seq, _)) = self.owed else {
+            return Poll::Idle;
+        };
+        loop {
+            match self.replies.try_recv() {
+                Ok((s, r)) if s == seq => {
+                    self.owed = None;
+                    return Poll::Ready(r);
+                }
+                // A reply to a job given up on: dropped.
+                Ok(_) => {}
+                Err(TryRecvError::Empty) => {
+                    return if self.thread.as_ref().is_some_and(JoinHandle::is_finished) {
+                        self.mark_dead();
+                        Poll::Dead
+                    } else {
+                        Poll::Pending
+                    };
+                }
+                Err(TryRecvError::Disconnected) => {
+                    self.mark_dead();
+                    return Poll::Dead;
+                }
+            }
+        }
+    }
+
     /// Waits until `deadline` for the reply to the job the driver owes,
     /// however old (the last chance before the caller reports it late);
     /// whether it answered (or owed nothing).
@@ -354,5 +390,41 @@ mod tests {
         assert!(t.wait_owed(soon()), "nothing owed");
         assert!(t.submit(9, |()| 3));
         assert_eq!(t.wait(soon()), Poll::Ready(3));
+    }
+
+    #[test]
+    fn a_slow_job_is_taken_when_it_is_done_without_blocking() {
+        let release = Arc::new(AtomicBool::new(false));
+        let r = Arc::clone(&release);
+        let mut t = DriverTask::<(), u8>::spawn("camera", ()).unwrap();
+        assert_eq!(t.try_take(), Poll::Idle);
+        assert!(t.submit(3, move |()| {
+            while !r.load(Ordering::SeqCst) {
+                std::thread::park_timeout(Duration::from_millis(1));
+            }
+            42
+        }));
+        assert_eq!(t.try_take(), Poll::Pending);
+        assert_eq!(t.late_since(), Some(3));
+        release.store(true, Ordering::SeqCst);
+        let start = Instant::now();
+        let got = loop {
+            match t.try_take() {
+                Poll::Pending => {
+                    assert!(start.elapsed() < Duration::from_secs(10), "never answered");
+                    std::thread::yield_now();
+                }
+                other => break other,
+            }
+        };
+        assert_eq!(got, Poll::Ready(42), "the late reply is kept, not dropped");
+        assert_eq!(t.try_take(), Poll::Idle);
+        assert!(t.submit(4, |()| -> u8 { panic!("gone") }));
+        let start = Instant::now();
+        while t.try_take() == Poll::Pending {
+            assert!(start.elapsed() < Duration::from_secs(10), "never ended");
+            std::thread::yield_now();
+        }
+        assert!(t.dead().is_some());
     }
 }

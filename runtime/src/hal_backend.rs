@@ -19,6 +19,16 @@
 //!   command sends the cobot command message with every wheel's angle
 //!   (controllers command the wheels, then the cylinder, once per tick).
 //!   [`CobotLink::send`] sends it explicitly.
+//! - [`IpcPanTilt`] ([`PanTilt`]), [`IpcProjector`] ([`Projector`]) and
+//!   [`IpcCamera`] ([`Camera`] + [`CameraCalibration`]) over
+//!   `<unit>/{state,command}`, `<projector>/{state,command}` and
+//!   `<camera>/{grab,image}`: a command is checked (NaN →
+//!   [`ErrorKind::InvalidCommand`], outside the travel →
+//!   [`ErrorKind::OutOfRange`]), sent, and the call returns when the
+//!   daemon's state acknowledges it (`command_sequence`), as a device call
+//!   returns in process; a grab returns the frame read in place in the
+//!   shared-memory sample. Limits, pattern and intrinsics come from the
+//!   cell config.
 //! - The arm over `<arm>/joint_states` and `<arm>/command` is in the
 //!   `hotcell` crate (`hotcell::ipc_arm`): its model type belongs to
 //!   `hotcell-kinematics`, which this crate does not depend on.
@@ -30,15 +40,22 @@ use std::cell::RefCell;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
+use hotcell_hal::camera::{
+    Camera, CameraCalibration, CameraIntrinsics, Frame, FrameFormat, FrameMeta, PixelFormat,
+};
 use hotcell_hal::cylinder::{CylinderLimits, CylinderState, PowerCylinder};
 use hotcell_hal::force::{ForceSensor, ForceSensorBias, Wrench, WrenchSample};
+use hotcell_hal::pantilt::{PanTilt, PanTiltLimits, PanTiltPair, PanTiltState};
+use hotcell_hal::projector::{BeamPattern, Projector};
 use hotcell_hal::wheel::{SteeredWheel, SteeringLimits, SteeringState};
 use hotcell_hal::{ErrorKind, ErrorType, Timestamp};
 use nalgebra::Vector6;
 
 use crate::ipc::{
-    self, CobotCommandMsg, ForceSampleMsg, ForceTareMsg, Ipc, IpcError, MAX_WHEELS, Pub, Sub,
-    WheelStatesMsg,
+    self, COMMAND_APPLIED, CameraGrabMsg, CobotCommandMsg, ForceSampleMsg, ForceTareMsg, Image,
+    ImageHeaderMsg, ImageSub, Ipc, IpcError, MAX_WHEELS, PANTILT_HALT, PANTILT_MOVE_BY,
+    PANTILT_MOVE_TO, PanTiltCommandMsg, PanTiltStateMsg, ProjectorCommandMsg, ProjectorStateMsg,
+    Pub, Sub, WheelStatesMsg,
 };
 
 /// Wheels of the cobot.
@@ -74,6 +91,40 @@ pub enum IpcDeviceError {
         service: String,
         /// How long the client waited.
         waited: Duration,
+    },
+    /// The daemon did not answer a command or grab in time.
+    #[error("no reply on `{service}` within {waited:?}")]
+    NoReply {
+        /// The service the reply was awaited on.
+        service: String,
+        /// How long the client waited.
+        waited: Duration,
+    },
+    /// The daemon's device failed (or refused) the command or grab.
+    #[error("the device behind `{service}` failed request {sequence}")]
+    Failed {
+        /// The request service.
+        service: String,
+        /// The request.
+        sequence: u64,
+    },
+    /// An image's pixel format is not one the HAL knows.
+    #[error("image on `{service}` has the unknown FourCC {fourcc:?}")]
+    UnknownFormat {
+        /// The service.
+        service: String,
+        /// The code.
+        fourcc: [u8; 4],
+    },
+    /// An image's length does not match its format.
+    #[error("image on `{service}` has {got} bytes; its format needs {expected}")]
+    ImageLength {
+        /// The service.
+        service: String,
+        /// Bytes received.
+        got: usize,
+        /// Bytes the format needs.
+        expected: usize,
     },
     /// The daemon publishes fewer wheels than the client needs.
     #[error("`{service}` carries {count} wheels; wheel {index} was asked for")]
@@ -121,7 +172,11 @@ impl hotcell_hal::Error for IpcDeviceError {
     fn kind(&self) -> ErrorKind {
         match self {
             Self::Ipc(e) => hotcell_hal::Error::kind(e),
-            Self::NoData { .. } | Self::TareTimeout { .. } => ErrorKind::Timeout,
+            Self::NoData { .. } | Self::TareTimeout { .. } | Self::NoReply { .. } => {
+                ErrorKind::Timeout
+            }
+            Self::Failed { .. } => ErrorKind::Other,
+            Self::UnknownFormat { .. } | Self::ImageLength { .. } => ErrorKind::Protocol,
             Self::Stale { .. } => ErrorKind::Stale,
             Self::MissingWheel { .. } => ErrorKind::Protocol,
             Self::NotFinite { .. } | Self::WrongLength { .. } => ErrorKind::InvalidCommand,
@@ -487,6 +542,344 @@ impl PowerCylinder for IpcCylinder {
     }
 }
 
+/// Waits (polling every 20 µs, up to `limit`) for a message on `newest`
+/// that `done` accepts; every message received meanwhile becomes the
+/// newest.
+fn await_reply<T: ipc::Message>(
+    newest: &mut Newest<T>,
+    limit: Duration,
+    mut done: impl FnMut(&T) -> bool,
+) -> Result<T, IpcDeviceError> {
+    let started = Instant::now();
+    loop {
+        while let Some(m) = newest.sub.next()? {
+            newest.last = Some((m, Instant::now()));
+            if done(&m) {
+                return Ok(m);
+            }
+        }
+        let waited = started.elapsed();
+        if waited > limit {
+            return Err(IpcDeviceError::NoReply {
+                service: newest.service().to_owned(),
+                waited,
+            });
+        }
+        std::thread::sleep(Duration::from_micros(20));
+    }
+}
+
+/// A pan/tilt unit hosted by the daemon (`<unit>/state`, `<unit>/command`).
+///
+/// A move or halt is checked like the device would (NaN →
+/// [`ErrorKind::InvalidCommand`], outside the travel →
+/// [`ErrorKind::OutOfRange`], refused), sent, and returns when the daemon
+/// has applied it (the state acknowledging it is here, so a following
+/// [`PanTilt::state`] is the one after the command, as in process); a
+/// command the device failed is [`IpcDeviceError::Failed`]. States older
+/// than `stale_after` are [`ErrorKind::Stale`]; an unacknowledged command
+/// is [`ErrorKind::Timeout`] after `stale_after`.
+#[derive(Debug)]
+pub struct IpcPanTilt {
+    newest: Newest<PanTiltStateMsg>,
+    command_pub: Pub<PanTiltCommandMsg>,
+    controller_id: u64,
+    sequence: u64,
+    limits: PanTiltLimits,
+}
+
+impl IpcPanTilt {
+    /// Opens `hotcell/<cell>/<unit>/{state,command}` as `controller_id` (as
+    /// in its heartbeat); `limits` from the cell config.
+    ///
+    /// # Errors
+    /// [`IpcError`] naming the service.
+    pub fn open(
+        ipc: &Ipc,
+        cell: &str,
+        unit: &str,
+        controller_id: u64,
+        limits: PanTiltLimits,
+        stale_after: Duration,
+    ) -> Result<Self, IpcError> {
+        let sub = ipc.subscriber(&ipc::service_name(cell, unit, "state")?)?;
+        let command_pub = ipc.publisher(&ipc::service_name(cell, unit, "command")?)?;
+        Ok(Self {
+            newest: Newest::new(sub, stale_after),
+            command_pub,
+            controller_id,
+            sequence: 0,
+            limits,
+        })
+    }
+
+    fn send(&mut self, op: u32, pair: PanTiltPair) -> Result<(), IpcDeviceError> {
+        self.sequence += 1;
+        let seq = self.sequence;
+        let _ = self.command_pub.update_connections();
+        self.command_pub.publish(PanTiltCommandMsg::new(
+            self.controller_id,
+            seq,
+            op,
+            pair.pan,
+            pair.tilt,
+        ))?;
+        let limit = self.newest.stale_after;
+        let m = await_reply(&mut self.newest, limit, |m| m.command_sequence == seq)?;
+        if m.command_error == COMMAND_APPLIED {
+            Ok(())
+        } else {
+            Err(IpcDeviceError::Failed {
+                service: self.command_pub.name().to_owned(),
+                sequence: seq,
+            })
+        }
+    }
+}
+
+impl ErrorType for IpcPanTilt {
+    type Error = IpcDeviceError;
+}
+
+impl PanTilt for IpcPanTilt {
+    fn limits(&self) -> PanTiltLimits {
+        self.limits
+    }
+
+    fn move_to(&mut self, target: PanTiltPair) -> Result<(), IpcDeviceError> {
+        let l = self.limits;
+        check_range("pan target", target.pan, l.pan.min(), l.pan.max())?;
+        check_range("tilt target", target.tilt, l.tilt.min(), l.tilt.max())?;
+        self.send(PANTILT_MOVE_TO, target)
+    }
+
+    fn move_by(&mut self, delta: PanTiltPair) -> Result<(), IpcDeviceError> {
+        // The resulting target is checked by the device (it knows its
+        // current target).
+        check_finite("pan delta", delta.pan)?;
+        check_finite("tilt delta", delta.tilt)?;
+        self.send(PANTILT_MOVE_BY, delta)
+    }
+
+    fn halt(&mut self) -> Result<(), IpcDeviceError> {
+        self.send(PANTILT_HALT, PanTiltPair::default())
+    }
+
+    fn state(&mut self) -> Result<PanTiltState, IpcDeviceError> {
+        let m = self.newest.get()?;
+        Ok(PanTiltState {
+            stamp: Timestamp::from_nanos(m.stamp_ns),
+            position: PanTiltPair::new(m.pan, m.tilt),
+            velocity: PanTiltPair::new(m.pan_rate, m.tilt_rate),
+            settled: m.settled != 0,
+        })
+    }
+}
+
+/// A projector hosted by the daemon (`<projector>/state`,
+/// `<projector>/command`): [`Projector::set_enabled`] returns when the
+/// daemon has switched the beam (acknowledged in its state); the pattern is
+/// the config's. Staleness and timeouts as [`IpcPanTilt`].
+#[derive(Debug)]
+pub struct IpcProjector {
+    newest: Newest<ProjectorStateMsg>,
+    command_pub: Pub<ProjectorCommandMsg>,
+    controller_id: u64,
+    sequence: u64,
+    pattern: BeamPattern,
+}
+
+impl IpcProjector {
+    /// Opens `hotcell/<cell>/<projector>/{state,command}` as
+    /// `controller_id`; `pattern` from the cell config.
+    ///
+    /// # Errors
+    /// [`IpcError`] naming the service.
+    pub fn open(
+        ipc: &Ipc,
+        cell: &str,
+        projector: &str,
+        controller_id: u64,
+        pattern: BeamPattern,
+        stale_after: Duration,
+    ) -> Result<Self, IpcError> {
+        let sub = ipc.subscriber(&ipc::service_name(cell, projector, "state")?)?;
+        let command_pub = ipc.publisher(&ipc::service_name(cell, projector, "command")?)?;
+        Ok(Self {
+            newest: Newest::new(sub, stale_after),
+            command_pub,
+            controller_id,
+            sequence: 0,
+            pattern,
+        })
+    }
+}
+
+impl ErrorType for IpcProjector {
+    type Error = IpcDeviceError;
+}
+
+impl Projector for IpcProjector {
+    fn set_enabled(&mut self, on: bool) -> Result<(), IpcDeviceError> {
+        self.sequence += 1;
+        let seq = self.sequence;
+        let _ = self.command_pub.update_connections();
+        self.command_pub
+            .publish(ProjectorCommandMsg::new(self.controller_id, seq, on))?;
+        let limit = self.newest.stale_after;
+        let m = await_reply(&mut self.newest, limit, |m| m.command_sequence == seq)?;
+        if m.command_error == COMMAND_APPLIED {
+            Ok(())
+        } else {
+            Err(IpcDeviceError::Failed {
+                service: self.command_pub.name().to_owned(),
+                sequence: seq,
+            })
+        }
+    }
+
+    fn is_enabled(&mut self) -> Result<bool, IpcDeviceError> {
+        Ok(self.newest.get()?.enabled != 0)
+    }
+
+    fn pattern(&self) -> &BeamPattern {
+        &self.pattern
+    }
+}
+
+/// A camera hosted by the daemon (`<camera>/grab`, `<camera>/image`):
+/// [`Camera::capture`] asks for a frame and returns it when the daemon has
+/// published it, read in place in the shared-memory sample (valid until
+/// the next call, as a driver's buffer). The intrinsics are the config's.
+/// No image within `timeout` is [`ErrorKind::Timeout`]; a grab the device
+/// failed is [`IpcDeviceError::Failed`].
+#[derive(Debug)]
+pub struct IpcCamera {
+    sub: ImageSub,
+    grab_pub: Pub<CameraGrabMsg>,
+    controller_id: u64,
+    sequence: u64,
+    intrinsics: CameraIntrinsics,
+    format: FrameFormat,
+    timeout: Duration,
+    held: Option<(Image, FrameMeta)>,
+}
+
+impl IpcCamera {
+    /// Opens `hotcell/<cell>/<camera>/{grab,image}` as `controller_id`;
+    /// `intrinsics` and `format` (what [`Camera::format`] answers before
+    /// the first frame) from the cell config.
+    ///
+    /// # Errors
+    /// [`IpcError`] naming the service.
+    pub fn open(
+        ipc: &Ipc,
+        cell: &str,
+        camera: &str,
+        controller_id: u64,
+        (intrinsics, format): (CameraIntrinsics, FrameFormat),
+        timeout: Duration,
+    ) -> Result<Self, IpcError> {
+        let sub = ipc.image_subscriber(&ipc::service_name(cell, camera, "image")?)?;
+        let grab_pub = ipc.publisher(&ipc::service_name(cell, camera, "grab")?)?;
+        Ok(Self {
+            sub,
+            grab_pub,
+            controller_id,
+            sequence: 0,
+            intrinsics,
+            format,
+            timeout,
+            held: None,
+        })
+    }
+
+    fn meta(&self, h: &ImageHeaderMsg) -> Result<FrameMeta, IpcDeviceError> {
+        let pixel_format =
+            PixelFormat::from_fourcc(h.fourcc).ok_or_else(|| IpcDeviceError::UnknownFormat {
+                service: self.sub.name().to_owned(),
+                fourcc: h.fourcc,
+            })?;
+        let format = FrameFormat {
+            pixel_format,
+            width: h.width,
+            height: h.height,
+            stride: h.stride,
+        };
+        if format.frame_len().is_some_and(|n| n != h.data_len as usize) {
+            return Err(IpcDeviceError::ImageLength {
+                service: self.sub.name().to_owned(),
+                got: h.data_len as usize,
+                expected: format.frame_len().unwrap_or(0),
+            });
+        }
+        Ok(FrameMeta {
+            stamp: Timestamp::from_nanos(h.stamp_ns),
+            sequence: h.sequence,
+            format,
+            exposure: Duration::from_nanos(h.exposure_ns),
+        })
+    }
+}
+
+impl ErrorType for IpcCamera {
+    type Error = IpcDeviceError;
+}
+
+impl Camera for IpcCamera {
+    fn format(&mut self) -> Result<FrameFormat, IpcDeviceError> {
+        Ok(self.held.as_ref().map_or(self.format, |(_, m)| m.format))
+    }
+
+    fn capture(&mut self) -> Result<Frame<'_>, IpcDeviceError> {
+        // The last frame's sample goes back to the daemon first.
+        self.held = None;
+        self.sequence += 1;
+        let seq = self.sequence;
+        let _ = self.grab_pub.update_connections();
+        self.grab_pub
+            .publish(CameraGrabMsg::new(self.controller_id, seq))?;
+        let started = Instant::now();
+        let image = loop {
+            if let Some(img) = self.sub.next()? {
+                let h = img.header();
+                if h.controller_id == self.controller_id && h.grab_sequence == seq {
+                    break img;
+                }
+                continue;
+            }
+            let waited = started.elapsed();
+            if waited > self.timeout {
+                return Err(IpcDeviceError::NoReply {
+                    service: self.sub.name().to_owned(),
+                    waited,
+                });
+            }
+            std::thread::sleep(Duration::from_micros(20));
+        };
+        let h = *image.header();
+        if h.error != COMMAND_APPLIED {
+            return Err(IpcDeviceError::Failed {
+                service: self.grab_pub.name().to_owned(),
+                sequence: seq,
+            });
+        }
+        let meta = self.meta(&h)?;
+        self.format = meta.format;
+        let (image, meta) = self.held.insert((image, meta));
+        Ok(Frame {
+            meta: *meta,
+            data: image.data(),
+        })
+    }
+}
+
+impl CameraCalibration for IpcCamera {
+    fn intrinsics(&self) -> CameraIntrinsics {
+        self.intrinsics
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -639,5 +1032,123 @@ mod tests {
         assert_eq!(sent.angle[5].to_bits(), (0.1 * 5.0f64).to_bits());
         assert_eq!(sent.cylinder_velocity, 3.0);
         assert_eq!(sent.sequence, 1);
+    }
+
+    #[test]
+    fn pan_tilt_and_camera_commands_are_checked_sent_and_acknowledged() {
+        use hotcell_hal::camera::FrameMeta;
+        let ipc = Ipc::new(false).unwrap();
+        let cell = format!("{}-sl", cell());
+        let limits = PanTiltLimits {
+            pan: Bounds::try_new(-1.0, 1.0).unwrap(),
+            tilt: Bounds::try_new(-0.5, 0.5).unwrap(),
+            max_speed: PanTiltPair::new(2.0, 2.0),
+            max_acceleration: PanTiltPair::new(4.0, 4.0),
+        };
+        let k = CameraIntrinsics::try_new(4, 2, 10.0, 10.0, 1.5, 0.5).unwrap();
+        let format = FrameFormat::packed(PixelFormat::Grey8, 4, 2);
+        // The daemon's side: acknowledges one move (failing a second one)
+        // and answers one grab.
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let daemon_cell = cell.clone();
+        let daemon = std::thread::spawn(move || {
+            let ipc = Ipc::new(false).unwrap();
+            let svc = |d: &str, s: &str| ipc::service_name(&daemon_cell, d, s).unwrap();
+            let commands = ipc
+                .subscriber::<PanTiltCommandMsg>(&svc("pt", "command"))
+                .unwrap();
+            let states = ipc
+                .publisher::<PanTiltStateMsg>(&svc("pt", "state"))
+                .unwrap();
+            let grabs = ipc
+                .subscriber::<CameraGrabMsg>(&svc("cam", "grab"))
+                .unwrap();
+            let images = ipc.image_publisher(&svc("cam", "image")).unwrap();
+            let mut st = PanTiltState {
+                stamp: Timestamp::from_nanos(10),
+                position: PanTiltPair::new(0.0, 0.0),
+                velocity: PanTiltPair::default(),
+                settled: true,
+            };
+            states.publish(PanTiltStateMsg::new(1, &st, 0, 0)).unwrap();
+            ready_tx.send(()).unwrap();
+            let started = Instant::now();
+            let mut seen = Vec::new();
+            while seen.len() < 3 {
+                assert!(started.elapsed() < Duration::from_secs(10), "{seen:?}");
+                let _ = states.update_connections();
+                if let Some(c) = commands.next().unwrap() {
+                    let error = if seen.is_empty() {
+                        st.position = PanTiltPair::new(c.pan, c.tilt);
+                        st.settled = false;
+                        ipc::COMMAND_APPLIED
+                    } else {
+                        ipc::COMMAND_FAILED
+                    };
+                    states
+                        .publish(PanTiltStateMsg::new(2, &st, c.sequence, error))
+                        .unwrap();
+                    seen.push((c.op, c.sequence));
+                }
+                if let Some(g) = grabs.next().unwrap() {
+                    let meta = FrameMeta {
+                        stamp: Timestamp::from_nanos(20),
+                        sequence: 5,
+                        format,
+                        exposure: Duration::from_micros(100),
+                    };
+                    let h = ImageHeaderMsg::new(2, &meta, 0, (g.controller_id, g.sequence));
+                    images.publish(h, &[1, 2, 3, 4, 5, 6, 7, 8]).unwrap();
+                    seen.push((0, g.sequence));
+                }
+                std::thread::sleep(Duration::from_micros(100));
+            }
+            seen
+        });
+        ready.recv().unwrap();
+        let stale = Duration::from_secs(5);
+        let mut unit = IpcPanTilt::open(&ipc, &cell, "pt", 9, limits, stale).unwrap();
+        let mut cam =
+            IpcCamera::open(&ipc, &cell, "cam", 9, (k, format), Duration::from_secs(5)).unwrap();
+        assert_eq!(cam.intrinsics(), k);
+        assert_eq!(
+            unit.move_to(PanTiltPair::new(f64::NAN, 0.0))
+                .unwrap_err()
+                .kind(),
+            ErrorKind::InvalidCommand
+        );
+        assert_eq!(
+            unit.move_to(PanTiltPair::new(0.2, 0.7)).unwrap_err().kind(),
+            ErrorKind::OutOfRange
+        );
+        unit.move_to(PanTiltPair::new(0.2, -0.1)).unwrap();
+        let st = unit.state().unwrap();
+        assert_eq!(st.position, PanTiltPair::new(0.2, -0.1), "acknowledged");
+        assert!(!st.settled);
+        let e = unit.move_by(PanTiltPair::new(0.1, 0.0)).unwrap_err();
+        assert!(
+            matches!(e, IpcDeviceError::Failed { sequence: 2, .. }),
+            "{e}"
+        );
+        let f = cam.capture().unwrap();
+        assert_eq!(f.meta.sequence, 5);
+        assert_eq!(f.meta.format, format);
+        assert_eq!(f.data, &[1, 2, 3, 4, 5, 6, 7, 8]);
+        let seen = daemon.join().unwrap();
+        assert_eq!(
+            seen,
+            vec![(PANTILT_MOVE_TO, 1), (PANTILT_MOVE_BY, 2), (0, 1)]
+        );
+        // Nobody answers now: a grab times out.
+        let mut cam = IpcCamera::open(
+            &ipc,
+            &cell,
+            "cam",
+            9,
+            (k, format),
+            Duration::from_millis(50),
+        )
+        .unwrap();
+        assert_eq!(cam.capture().unwrap_err().kind(), ErrorKind::Timeout);
     }
 }

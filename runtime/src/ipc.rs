@@ -21,6 +21,7 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::port::{LoanError, ReceiveError, SendError};
 use iceoryx2::prelude::{SignalHandlingMode, ZeroCopySend};
+use iceoryx2::sample::Sample;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::ipc;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
@@ -117,6 +118,16 @@ pub enum IpcError {
         #[source]
         source: ReceiveError,
     },
+    /// An image is larger than the service's samples.
+    #[error("an image of {len} bytes does not fit `{name}` (at most {capacity})")]
+    TooLarge {
+        /// The service.
+        name: String,
+        /// Bytes given.
+        len: usize,
+        /// Bytes a sample holds.
+        capacity: usize,
+    },
     /// A message's version or size is not this build's.
     #[error(
         "message on `{name}` has version {version} and size {size}; expected version {expected_version} and size {expected_size}"
@@ -141,6 +152,7 @@ impl hotcell_hal::Error for IpcError {
             Self::Contract { .. } => ErrorKind::Protocol,
             Self::Receive { .. } | Self::Send { .. } => ErrorKind::Disconnected,
             Self::Loan { .. } => ErrorKind::Busy,
+            Self::TooLarge { .. } => ErrorKind::OutOfRange,
             _ => ErrorKind::Other,
         }
     }
@@ -958,6 +970,371 @@ impl SimControlMsg {
     }
 }
 
+/// [`PanTiltCommandMsg::op`]: move to the absolute angles `pan`, `tilt`.
+pub const PANTILT_MOVE_TO: u32 = 1;
+/// [`PanTiltCommandMsg::op`]: move by `pan`, `tilt` from the current
+/// target.
+pub const PANTILT_MOVE_BY: u32 = 2;
+/// [`PanTiltCommandMsg::op`]: stop both axes.
+pub const PANTILT_HALT: u32 = 3;
+
+/// [`PanTiltStateMsg::command_error`] and friends: the command was applied.
+pub const COMMAND_APPLIED: u32 = 0;
+/// The command was refused by the device (out of range, not finite) or
+/// the device failed it.
+pub const COMMAND_FAILED: u32 = 1;
+
+/// A pan/tilt unit's state (`<unit>/state`), published every cycle and
+/// again, at once, after the daemon applied a command of the armed
+/// controller (then `command_sequence` is that command's).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::PanTiltState")]
+pub struct PanTiltStateMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<PanTiltStateMsg>()` (72).
+    pub size: u32,
+    /// The daemon cycle that published it.
+    pub cycle: u64,
+    /// When measured, ns on the cell clock.
+    pub stamp_ns: u64,
+    /// Pan angle, rad.
+    pub pan: f64,
+    /// Tilt angle, rad.
+    pub tilt: f64,
+    /// Pan rate, rad/s.
+    pub pan_rate: f64,
+    /// Tilt rate, rad/s.
+    pub tilt_rate: f64,
+    /// 1 when the unit has reached its last target and stopped.
+    pub settled: u32,
+    /// [`COMMAND_APPLIED`] or [`COMMAND_FAILED`]: the outcome of the
+    /// command `command_sequence`.
+    pub command_error: u32,
+    /// The sequence of the last command of the armed controller the
+    /// daemon took (0: none yet).
+    pub command_sequence: u64,
+}
+message!(
+    PanTiltStateMsg,
+    1,
+    "hotcell::PanTiltState",
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 pan: f64\n32 tilt: f64\n40 pan_rate: f64\n48 tilt_rate: f64\n56 settled: u32\n60 command_error: u32\n64 command_sequence: u64\n"
+);
+
+impl PanTiltStateMsg {
+    /// A message for `state`, published at `cycle`, acknowledging the
+    /// command `command_sequence` with `command_error`.
+    #[must_use]
+    pub fn new(
+        cycle: u64,
+        state: &hotcell_hal::pantilt::PanTiltState,
+        command_sequence: u64,
+        command_error: u32,
+    ) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns: state.stamp.as_nanos(),
+            pan: state.position.pan,
+            tilt: state.position.tilt,
+            pan_rate: state.velocity.pan,
+            tilt_rate: state.velocity.tilt,
+            settled: u32::from(state.settled),
+            command_error,
+            command_sequence,
+        }
+    }
+}
+
+/// A controller's pan/tilt command (`<unit>/command`): applied by the daemon
+/// in the cycle it arrives (through the limit decorator), from the armed
+/// controller only; the daemon then publishes the unit's state with
+/// `command_sequence` = `sequence`.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::PanTiltCommand")]
+pub struct PanTiltCommandMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<PanTiltCommandMsg>()` (48).
+    pub size: u32,
+    /// The controller instance (as in its heartbeat).
+    pub controller_id: u64,
+    /// Increments per command.
+    pub sequence: u64,
+    /// [`PANTILT_MOVE_TO`], [`PANTILT_MOVE_BY`] or [`PANTILT_HALT`].
+    pub op: u32,
+    /// Zero.
+    pub reserved: u32,
+    /// Pan target or delta, rad.
+    pub pan: f64,
+    /// Tilt target or delta, rad.
+    pub tilt: f64,
+}
+message!(
+    PanTiltCommandMsg,
+    1,
+    "hotcell::PanTiltCommand",
+    "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 op: u32\n28 reserved: u32\n32 pan: f64\n40 tilt: f64\n"
+);
+
+impl PanTiltCommandMsg {
+    /// Command `sequence` of `controller_id`.
+    #[must_use]
+    pub fn new(controller_id: u64, sequence: u64, op: u32, pan: f64, tilt: f64) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            controller_id,
+            sequence,
+            op,
+            reserved: 0,
+            pan,
+            tilt,
+        }
+    }
+}
+
+/// A projector's state (`<projector>/state`), published every cycle and
+/// again after the daemon applied a command of the armed controller.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::ProjectorState")]
+pub struct ProjectorStateMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<ProjectorStateMsg>()` (40).
+    pub size: u32,
+    /// The daemon cycle that published it.
+    pub cycle: u64,
+    /// The cell clock at publishing, ns.
+    pub stamp_ns: u64,
+    /// 1 when the beam is on.
+    pub enabled: u32,
+    /// [`COMMAND_APPLIED`] or [`COMMAND_FAILED`] for `command_sequence`.
+    pub command_error: u32,
+    /// The sequence of the last command of the armed controller taken.
+    pub command_sequence: u64,
+}
+message!(
+    ProjectorStateMsg,
+    1,
+    "hotcell::ProjectorState",
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 enabled: u32\n28 command_error: u32\n32 command_sequence: u64\n"
+);
+
+impl ProjectorStateMsg {
+    /// The state at `cycle`, `stamp_ns`.
+    #[must_use]
+    pub fn new(
+        cycle: u64,
+        stamp_ns: u64,
+        enabled: bool,
+        command_sequence: u64,
+        command_error: u32,
+    ) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns,
+            enabled: u32::from(enabled),
+            command_error,
+            command_sequence,
+        }
+    }
+}
+
+/// A controller's projector command (`<projector>/command`): switches the
+/// beam in the cycle it arrives, from the armed controller only (the safe
+/// state switches it off).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::ProjectorCommand")]
+pub struct ProjectorCommandMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<ProjectorCommandMsg>()` (32).
+    pub size: u32,
+    /// The controller instance (as in its heartbeat).
+    pub controller_id: u64,
+    /// Increments per command.
+    pub sequence: u64,
+    /// 1: beam on, 0: off.
+    pub enabled: u32,
+    /// Zero.
+    pub reserved: u32,
+}
+message!(
+    ProjectorCommandMsg,
+    1,
+    "hotcell::ProjectorCommand",
+    "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 enabled: u32\n28 reserved: u32\n"
+);
+
+impl ProjectorCommandMsg {
+    /// Command `sequence` of `controller_id`.
+    #[must_use]
+    pub fn new(controller_id: u64, sequence: u64, enabled: bool) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            controller_id,
+            sequence,
+            enabled: u32::from(enabled),
+            reserved: 0,
+        }
+    }
+}
+
+/// A controller's request for one image (`<camera>/grab`): the daemon
+/// captures a frame in the cycle it arrives (after that cycle's pan/tilt
+/// and projector commands) and publishes it on `<camera>/image` with
+/// `grab_sequence` = `sequence`. From the armed controller only.
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::CameraGrab")]
+pub struct CameraGrabMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<CameraGrabMsg>()` (24).
+    pub size: u32,
+    /// The controller instance (as in its heartbeat).
+    pub controller_id: u64,
+    /// Increments per request.
+    pub sequence: u64,
+}
+message!(
+    CameraGrabMsg,
+    1,
+    "hotcell::CameraGrab",
+    "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n"
+);
+
+impl CameraGrabMsg {
+    /// Request `sequence` of `controller_id`.
+    #[must_use]
+    pub fn new(controller_id: u64, sequence: u64) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            controller_id,
+            sequence,
+        }
+    }
+}
+
+/// Largest image payload, bytes: 1280 × 960 at 16 bit (the largest
+/// configured camera, Mono16).
+pub const IMAGE_CAPACITY: usize = 1280 * 960 * 2;
+/// Image service setting: subscribers.
+pub const IMAGE_MAX_SUBSCRIBERS: usize = 4;
+/// Image service setting: samples a subscriber buffers.
+pub const IMAGE_SUBSCRIBER_BUFFER: usize = 2;
+
+/// The header of an image (`<camera>/image`): the iceoryx2 *user header*
+/// of a `[u8]` sample of `data_len` (≤ [`IMAGE_CAPACITY`]) bytes, the
+/// frame's rows, `stride` bytes apart. The daemon writes the frame into
+/// the loaned shared-memory sample and sends it; subscribers read it in
+/// place. A failed grab is published with `error` = [`COMMAND_FAILED`]
+/// and no bytes.
+#[repr(C)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable,
+)]
+#[type_name("hotcell::ImageHeader")]
+pub struct ImageHeaderMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<ImageHeaderMsg>()` (80).
+    pub size: u32,
+    /// The daemon cycle that published it.
+    pub cycle: u64,
+    /// When the exposure ended, ns on the cell clock.
+    pub stamp_ns: u64,
+    /// The camera's frame sequence number.
+    pub sequence: u64,
+    /// The grab request answered ([`CameraGrabMsg::sequence`]).
+    pub grab_sequence: u64,
+    /// The controller that asked.
+    pub controller_id: u64,
+    /// Width, pixels.
+    pub width: u32,
+    /// Height, pixels.
+    pub height: u32,
+    /// Bytes from one row to the next.
+    pub stride: u32,
+    /// The V4L2 FourCC of the pixel format (`GREY`: Mono8, `Y16 `:
+    /// Mono16 little-endian).
+    pub fourcc: [u8; 4],
+    /// Exposure time, ns.
+    pub exposure_ns: u64,
+    /// Bytes of the frame (the sample's length).
+    pub data_len: u32,
+    /// [`COMMAND_APPLIED`], or [`COMMAND_FAILED`] when the grab failed.
+    pub error: u32,
+}
+message!(
+    ImageHeaderMsg,
+    1,
+    "hotcell::ImageHeader",
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 grab_sequence: u64\n40 controller_id: u64\n48 width: u32\n52 height: u32\n56 stride: u32\n60 fourcc: [u8; 4]\n64 exposure_ns: u64\n72 data_len: u32\n76 error: u32\n"
+);
+
+impl ImageHeaderMsg {
+    /// The header of a frame `meta` of `data_len` bytes answering grab
+    /// `grab_sequence` of `controller_id`, published at `cycle`.
+    #[must_use]
+    pub fn new(
+        cycle: u64,
+        meta: &hotcell_hal::camera::FrameMeta,
+        data_len: u32,
+        (controller_id, grab_sequence): (u64, u64),
+    ) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns: meta.stamp.as_nanos(),
+            sequence: meta.sequence,
+            grab_sequence,
+            controller_id,
+            width: meta.format.width,
+            height: meta.format.height,
+            stride: meta.format.stride,
+            fourcc: meta.format.pixel_format.fourcc(),
+            exposure_ns: u64::try_from(meta.exposure.as_nanos()).unwrap_or(u64::MAX),
+            data_len,
+            error: COMMAND_APPLIED,
+        }
+    }
+
+    /// The header of a failed grab.
+    #[must_use]
+    pub fn failed(cycle: u64, stamp_ns: u64, (controller_id, grab_sequence): (u64, u64)) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns,
+            grab_sequence,
+            controller_id,
+            error: COMMAND_FAILED,
+            ..Self::default()
+        }
+    }
+}
+
 /// An iceoryx2 node (one per thread: its ports are not `Send`).
 #[derive(Debug)]
 pub struct Ipc {
@@ -1188,6 +1565,198 @@ impl<T: Message> Sub<T> {
     }
 }
 
+/// Opens or creates the image service `name`: `[u8]` samples with an
+/// [`ImageHeaderMsg`] user header; [`MAX_PUBLISHERS`],
+/// [`IMAGE_MAX_SUBSCRIBERS`], [`MAX_NODES`], [`IMAGE_SUBSCRIBER_BUFFER`],
+/// [`HISTORY`], safe overflow (fewer buffered samples than the other
+/// services: each publisher's shared memory holds every buffered frame).
+///
+/// # Errors
+/// [`IpcError::Name`], [`IpcError::Service`].
+pub fn open_image_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<PortFactory<ipc::Service, [u8], ImageHeaderMsg>, IpcError> {
+    let sn = ServiceName::new(name).map_err(|source| IpcError::Name {
+        name: name.to_owned(),
+        source,
+    })?;
+    node.service_builder(&sn)
+        .publish_subscribe::<[u8]>()
+        .user_header::<ImageHeaderMsg>()
+        .max_publishers(MAX_PUBLISHERS)
+        .max_subscribers(IMAGE_MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(IMAGE_SUBSCRIBER_BUFFER)
+        .history_size(HISTORY)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|source| IpcError::Service {
+            name: name.to_owned(),
+            source,
+        })
+}
+
+impl Ipc {
+    /// A publisher of images on `name` (samples of up to
+    /// [`IMAGE_CAPACITY`] bytes).
+    ///
+    /// # Errors
+    /// As [`open_image_service`], and [`IpcError::Publisher`].
+    pub fn image_publisher(&self, name: &str) -> Result<ImagePub, IpcError> {
+        let port = open_image_service(&self.node, name)?
+            .publisher_builder()
+            .initial_max_slice_len(IMAGE_CAPACITY)
+            .create()
+            .map_err(|source| IpcError::Publisher {
+                name: name.to_owned(),
+                source,
+            })?;
+        Ok(ImagePub {
+            port,
+            name: name.to_owned(),
+        })
+    }
+
+    /// A subscriber of images on `name`.
+    ///
+    /// # Errors
+    /// As [`open_image_service`], and [`IpcError::Subscriber`].
+    pub fn image_subscriber(&self, name: &str) -> Result<ImageSub, IpcError> {
+        let port = open_image_service(&self.node, name)?
+            .subscriber_builder()
+            .create()
+            .map_err(|source| IpcError::Subscriber {
+                name: name.to_owned(),
+                source,
+            })?;
+        Ok(ImageSub {
+            port,
+            name: name.to_owned(),
+        })
+    }
+}
+
+/// A publisher of images.
+#[derive(Debug)]
+pub struct ImagePub {
+    port: Publisher<ipc::Service, [u8], ImageHeaderMsg>,
+    name: String,
+}
+
+impl ImagePub {
+    /// The service name.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// Loans a shared-memory sample of `data.len()` bytes, writes `data`
+    /// and `header` (its `data_len` set to the length) into it and sends
+    /// it.
+    ///
+    /// # Errors
+    /// [`IpcError::TooLarge`] for more than [`IMAGE_CAPACITY`] bytes;
+    /// [`IpcError::Loan`], [`IpcError::Send`].
+    pub fn publish(&self, mut header: ImageHeaderMsg, data: &[u8]) -> Result<(), IpcError> {
+        let len = u32::try_from(data.len())
+            .ok()
+            .filter(|_| data.len() <= IMAGE_CAPACITY)
+            .ok_or_else(|| IpcError::TooLarge {
+                name: self.name.clone(),
+                len: data.len(),
+                capacity: IMAGE_CAPACITY,
+            })?;
+        header.data_len = len;
+        let mut sample =
+            self.port
+                .loan_slice_uninit(data.len())
+                .map_err(|source| IpcError::Loan {
+                    name: self.name.clone(),
+                    source,
+                })?;
+        *sample.user_header_mut() = header;
+        sample
+            .write_from_slice(data)
+            .send()
+            .map(|_| ())
+            .map_err(|source| IpcError::Send {
+                name: self.name.clone(),
+                source,
+            })
+    }
+
+    /// As [`Pub::update_connections`].
+    pub fn update_connections(&self) -> bool {
+        use iceoryx2::port::update_connections::UpdateConnections as _;
+        self.port.update_connections().is_ok()
+    }
+}
+
+/// A received image, read in place in shared memory (held until dropped).
+#[derive(Debug)]
+pub struct Image {
+    sample: Sample<ipc::Service, [u8], ImageHeaderMsg>,
+}
+
+impl Image {
+    /// The header (checked against the contract on receipt).
+    #[must_use]
+    pub fn header(&self) -> &ImageHeaderMsg {
+        self.sample.user_header()
+    }
+
+    /// The frame's bytes.
+    #[must_use]
+    pub fn data(&self) -> &[u8] {
+        self.sample.payload()
+    }
+}
+
+/// A subscriber of images.
+#[derive(Debug)]
+pub struct ImageSub {
+    port: Subscriber<ipc::Service, [u8], ImageHeaderMsg>,
+    name: String,
+}
+
+impl ImageSub {
+    /// The service name.
+    #[must_use]
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+
+    /// The next buffered image, its header checked against the contract
+    /// and its length against the header's.
+    ///
+    /// # Errors
+    /// [`IpcError::Receive`], [`IpcError::Contract`].
+    pub fn next(&self) -> Result<Option<Image>, IpcError> {
+        let sample = self.port.receive().map_err(|source| IpcError::Receive {
+            name: self.name.clone(),
+            source,
+        })?;
+        match sample {
+            None => Ok(None),
+            Some(s) => {
+                let h = *s.user_header();
+                h.check(&self.name)?;
+                if h.data_len as usize != s.payload().len() {
+                    return Err(IpcError::Contract {
+                        name: self.name.clone(),
+                        version: h.version,
+                        size: h.size,
+                        expected_version: ImageHeaderMsg::VERSION,
+                        expected_size: ImageHeaderMsg::expected_size(),
+                    });
+                }
+                Ok(Some(Image { sample: s }))
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1208,6 +1777,14 @@ mod tests {
         assert_eq!(size_of::<EStopMsg>(), 24);
         assert_eq!(size_of::<ForceTareMsg>(), 24);
         assert_eq!(size_of::<SimToolPoseMsg>(), 80);
+        assert_eq!(size_of::<PanTiltStateMsg>(), 72);
+        assert_eq!(size_of::<PanTiltCommandMsg>(), 48);
+        assert_eq!(size_of::<ProjectorStateMsg>(), 40);
+        assert_eq!(size_of::<ProjectorCommandMsg>(), 32);
+        assert_eq!(size_of::<CameraGrabMsg>(), 24);
+        assert_eq!(size_of::<ImageHeaderMsg>(), 80);
+        assert_eq!(core::mem::offset_of!(ImageHeaderMsg, fourcc), 60);
+        assert_eq!(core::mem::offset_of!(PanTiltStateMsg, command_sequence), 64);
         assert_eq!(core::mem::offset_of!(ForceSampleMsg, tares), 84);
         assert_eq!(core::mem::offset_of!(SimControlMsg, device), 80);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, text), 48);
@@ -1249,6 +1826,24 @@ mod tests {
         assert_eq!(layout_end::<EStopMsg>(), size_of::<EStopMsg>());
         assert_eq!(layout_end::<ForceTareMsg>(), size_of::<ForceTareMsg>());
         assert_eq!(layout_end::<SimToolPoseMsg>(), size_of::<SimToolPoseMsg>());
+        assert_eq!(
+            layout_end::<PanTiltStateMsg>(),
+            size_of::<PanTiltStateMsg>()
+        );
+        assert_eq!(
+            layout_end::<PanTiltCommandMsg>(),
+            size_of::<PanTiltCommandMsg>()
+        );
+        assert_eq!(
+            layout_end::<ProjectorStateMsg>(),
+            size_of::<ProjectorStateMsg>()
+        );
+        assert_eq!(
+            layout_end::<ProjectorCommandMsg>(),
+            size_of::<ProjectorCommandMsg>()
+        );
+        assert_eq!(layout_end::<CameraGrabMsg>(), size_of::<CameraGrabMsg>());
+        assert_eq!(layout_end::<ImageHeaderMsg>(), size_of::<ImageHeaderMsg>());
         let c = SimControlMsg::new(
             1,
             CONTROL_INJECT_FAULT,
@@ -1326,5 +1921,48 @@ mod tests {
         }
         assert_eq!(sub.latest().unwrap().map(|m| m.sequence), Some(3));
         assert_eq!(sub.next().unwrap(), None);
+    }
+
+    #[test]
+    fn images_are_sent_in_loaned_samples_and_checked_on_receipt() {
+        use hotcell_hal::camera::{FrameFormat, FrameMeta, PixelFormat};
+        let ipc = Ipc::new(false).unwrap();
+        let name = service_name(&format!("unit-{}", std::process::id()), "cam", "image").unwrap();
+        let publisher = ipc.image_publisher(&name).unwrap();
+        let sub = ipc.image_subscriber(&name).unwrap();
+        assert!(sub.next().unwrap().is_none());
+        let meta = FrameMeta {
+            stamp: Timestamp::from_nanos(7),
+            sequence: 3,
+            format: FrameFormat::packed(PixelFormat::Grey16, 1280, 960),
+            exposure: core::time::Duration::from_micros(500),
+        };
+        let data: Vec<u8> = (0..IMAGE_CAPACITY).map(|i| (i % 251) as u8).collect();
+        publisher
+            .publish(ImageHeaderMsg::new(9, &meta, 0, (4, 2)), &data)
+            .unwrap();
+        let img = sub.next().unwrap().unwrap();
+        let h = *img.header();
+        assert_eq!(
+            (h.cycle, h.sequence, h.grab_sequence, h.controller_id),
+            (9, 3, 2, 4)
+        );
+        assert_eq!((h.width, h.height, h.stride), (1280, 960, 2560));
+        assert_eq!(&h.fourcc, b"Y16 ");
+        assert_eq!(h.exposure_ns, 500_000);
+        assert_eq!(h.data_len as usize, IMAGE_CAPACITY);
+        assert_eq!(img.data(), data.as_slice());
+        drop(img);
+        let too_big = vec![0u8; IMAGE_CAPACITY + 1];
+        let e = publisher
+            .publish(ImageHeaderMsg::new(9, &meta, 0, (4, 3)), &too_big)
+            .unwrap_err();
+        assert_eq!(hotcell_hal::Error::kind(&e), ErrorKind::OutOfRange);
+        let mut bad = ImageHeaderMsg::failed(10, 8, (4, 4));
+        assert_eq!(bad.error, COMMAND_FAILED);
+        bad.version = 0;
+        publisher.publish(bad, &[]).unwrap();
+        let e = sub.next().unwrap_err();
+        assert_eq!(hotcell_hal::Error::kind(&e), ErrorKind::Protocol);
     }
 }

@@ -1617,12 +1617,7 @@ fn open_drive(
 ) -> Result<CanDrive, OpenError> {
     let network = buses.network(&spec.name, t, bitrate, Some(spec.sync))?;
     let eds = load_eds(&spec.name, eds, spec.node)?;
-    let drive_err = |source: Cia402Error| OpenError::Drive {
-        device: spec.name.clone(),
-        node: spec.node.get(),
-        transport: t.clone(),
-        source,
-    };
+    let drive_err = drive_error(&spec.name, spec.node, t);
     let config = spec.config().map_err(|detail| {
         drive_err(Cia402Error::InvalidConfig {
             device: spec.name.clone(),
@@ -1630,7 +1625,7 @@ fn open_drive(
         })
     })?;
     let drive = Cia402Servo::open_on_network_with_eds(&network, config, buses.clock, eds.as_ref())
-        .map_err(drive_err)?;
+        .map_err(&drive_err)?;
     buses.name_node(t, spec.node, &spec.name);
     Ok(drive)
 }
@@ -1755,6 +1750,103 @@ fn netft_config(name: &str, b: &NetftBackend) -> Result<NetFtConfig, String> {
     })
 }
 
+/// The [`OpenError::Drive`] of `device`, node `node` on `t`'s bus, for
+/// the drive's error.
+fn drive_error(
+    device: &str,
+    node: NodeId,
+    t: &CanTransport,
+) -> impl Fn(Cia402Error) -> OpenError + use<> {
+    let (device, transport) = (device.to_owned(), t.clone());
+    move |source| OpenError::Drive {
+        device: device.clone(),
+        node: node.get(),
+        transport: transport.clone(),
+        source,
+    }
+}
+
+/// The [`OpenError::Camera`] of `device` at `path`, for the driver's error.
+fn camera_error(device: &str, path: &str) -> impl FnOnce(CameraError) -> OpenError + use<> {
+    let (device, path) = (device.to_owned(), path.to_owned());
+    move |source| OpenError::Camera {
+        device,
+        path,
+        source,
+    }
+}
+
+/// A serial device's port: its path (trimmed), baud rate and read timeout.
+struct SerialSpec {
+    path: String,
+    baud: u32,
+    timeout: Duration,
+}
+
+impl SerialSpec {
+    fn new(path: &str, baud: u32, timeout: Duration) -> Self {
+        Self {
+            path: path.trim().to_owned(),
+            baud,
+            timeout,
+        }
+    }
+
+    /// Opens the port for `device`, then the driver on it with `driver`.
+    fn open<D>(
+        &self,
+        device: &str,
+        driver: impl FnOnce(TTYPort) -> Result<D, OpenError>,
+    ) -> Result<D, OpenError> {
+        open_serial(&self.path, self.baud, self.timeout)
+            .map_err(|source| OpenError::SerialPort {
+                device: device.to_owned(),
+                port: self.path.clone(),
+                source,
+            })
+            .and_then(driver)
+    }
+
+    /// How the driver reopens the port after a loss.
+    fn reopener(&self) -> impl FnMut() -> io::Result<TTYPort> + Send + 'static + use<> {
+        let (path, baud, timeout) = (self.path.clone(), self.baud, self.timeout);
+        move || open_serial(&path, baud, timeout).map_err(io::Error::from)
+    }
+}
+
+/// Files a device's open outcome: the device under its `name` in
+/// `devices`, or why it did not open under its `name` in `failed`.
+fn record<D>(
+    devices: &mut BTreeMap<String, D>,
+    failed: &mut BTreeMap<String, Arc<OpenError>>,
+    name: &str,
+    opened: Result<D, OpenError>,
+) {
+    match opened {
+        Ok(d) => {
+            devices.insert(name.to_owned(), d);
+        }
+        Err(e) => {
+            failed.insert(name.to_owned(), Arc::new(e));
+        }
+    }
+}
+
+/// The simulated device `name`, taken by `get` from the simulated part
+/// (none when the cell has none: the device is left out).
+fn sim_device<D>(
+    sim: Option<&SimCellHandle>,
+    name: &str,
+    get: impl FnOnce(&SimCellHandle) -> Result<D, SimError>,
+) -> Option<Result<D, OpenError>> {
+    sim.map(|s| {
+        get(s).map_err(|source| OpenError::Sim {
+            device: name.to_owned(),
+            source,
+        })
+    })
+}
+
 /// Opens every device of `config`: the real ones with their drivers, the
 /// simulated ones from the simulator (see the [module docs](self)).
 ///
@@ -1790,9 +1882,6 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         failed: BTreeMap::new(),
     };
     let mut failed: BTreeMap<String, Arc<OpenError>> = BTreeMap::new();
-    let fail = |failed: &mut BTreeMap<String, Arc<OpenError>>, name: &str, e: OpenError| {
-        failed.insert(name.to_owned(), Arc::new(e));
-    };
     let sim_err = |name: &str| {
         let name = name.to_owned();
         move |source: SimError| OpenError::Sim {
@@ -1810,14 +1899,9 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         let p = p.get_ref();
         let name = p.name();
         let opened = match p.backend.get_ref() {
-            PanTiltBackend::Sim(_) => match &sim {
-                Some(s) => s
-                    .sim()
-                    .pan_tilt(name)
-                    .map(PanTiltDevice::Sim)
-                    .map_err(sim_err(name)),
-                None => continue,
-            },
+            PanTiltBackend::Sim(_) => sim_device(sim.as_ref(), name, |s| {
+                s.sim().pan_tilt(name).map(PanTiltDevice::Sim)
+            }),
             PanTiltBackend::PtuFlir(b) => {
                 let limits = p.limits().map_err(loc)?;
                 let cfg = FlirPtuConfig {
@@ -1826,28 +1910,20 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     max_acceleration: Some(limits.max_acceleration),
                     ..FlirPtuConfig::default()
                 };
-                let (path, baud, timeout) = (b.port.trim().to_owned(), b.baud, cfg.reply_timeout);
-                open_serial(&path, baud, timeout)
-                    .map_err(|source| OpenError::SerialPort {
-                        device: name.to_owned(),
-                        port: path.clone(),
-                        source,
-                    })
-                    .and_then(|port| {
-                        FlirPtu::open_with_clock(port, cfg, clock).map_err(|source| {
-                            OpenError::FlirPtu {
-                                device: name.to_owned(),
-                                port: path.clone(),
-                                source,
-                            }
+                let serial = SerialSpec::new(&b.port, b.baud, cfg.reply_timeout);
+                Some(
+                    serial
+                        .open(name, |port| {
+                            FlirPtu::open_with_clock(port, cfg, clock).map_err(|source| {
+                                OpenError::FlirPtu {
+                                    device: name.to_owned(),
+                                    port: serial.path.clone(),
+                                    source,
+                                }
+                            })
                         })
-                    })
-                    .map(|d| {
-                        let reopen = path.clone();
-                        PanTiltDevice::Flir(d.reopen_with(move || {
-                            open_serial(&reopen, baud, timeout).map_err(io::Error::from)
-                        }))
-                    })
+                        .map(|d| PanTiltDevice::Flir(d.reopen_with(serial.reopener()))),
+                )
             }
             PanTiltBackend::PelcoD(b) => {
                 let cfg = PelcoConfig {
@@ -1857,36 +1933,24 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     reply_timeout: secs(b.reply_timeout),
                     ..PelcoConfig::default()
                 };
-                let (path, baud, timeout) = (b.port.trim().to_owned(), b.baud, cfg.reply_timeout);
-                open_serial(&path, baud, timeout)
-                    .map_err(|source| OpenError::SerialPort {
-                        device: name.to_owned(),
-                        port: path.clone(),
-                        source,
-                    })
-                    .and_then(|port| {
-                        PelcoD::open_with_clock(port, cfg, clock).map_err(|source| {
-                            OpenError::PelcoD {
-                                device: name.to_owned(),
-                                port: path.clone(),
-                                source,
-                            }
+                let serial = SerialSpec::new(&b.port, b.baud, cfg.reply_timeout);
+                Some(
+                    serial
+                        .open(name, |port| {
+                            PelcoD::open_with_clock(port, cfg, clock).map_err(|source| {
+                                OpenError::PelcoD {
+                                    device: name.to_owned(),
+                                    port: serial.path.clone(),
+                                    source,
+                                }
+                            })
                         })
-                    })
-                    .map(|d| {
-                        let reopen = path.clone();
-                        PanTiltDevice::Pelco(d.reopen_with(move || {
-                            open_serial(&reopen, baud, timeout).map_err(io::Error::from)
-                        }))
-                    })
+                        .map(|d| PanTiltDevice::Pelco(d.reopen_with(serial.reopener()))),
+                )
             }
         };
-        match opened {
-            Ok(d) => {
-                cell.pan_tilts.insert(name.to_owned(), d);
-            }
-            Err(e) => fail(&mut failed, name, e),
-        }
+        let Some(opened) = opened else { continue };
+        record(&mut cell.pan_tilts, &mut failed, name, opened);
     }
 
     // Cameras.
@@ -1894,14 +1958,9 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         let c = c.get_ref();
         let name = c.name();
         let opened = match c.backend.get_ref() {
-            CameraBackend::Sim(_) => match &sim {
-                Some(s) => s
-                    .sim()
-                    .camera(name)
-                    .map(CameraDevice::Sim)
-                    .map_err(sim_err(name)),
-                None => continue,
-            },
+            CameraBackend::Sim(_) => sim_device(sim.as_ref(), name, |s| {
+                s.sim().camera(name).map(CameraDevice::Sim)
+            }),
             CameraBackend::V4l2(b) => {
                 let pixel_format = b.pixel_format().map_err(|m| {
                     loc(ValueError::invalid(
@@ -1923,13 +1982,11 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     gain_db_per_step: b.gain_db_per_step,
                     ..V4l2Config::default()
                 };
-                V4l2Camera::open_with_clock(cfg, clock)
-                    .map(CameraDevice::V4l2)
-                    .map_err(|source| OpenError::Camera {
-                        device: name.to_owned(),
-                        path: b.device.clone(),
-                        source,
-                    })
+                Some(
+                    V4l2Camera::open_with_clock(cfg, clock)
+                        .map(CameraDevice::V4l2)
+                        .map_err(camera_error(name, &b.device)),
+                )
             }
             CameraBackend::File(b) => {
                 let cfg = FileCameraConfig {
@@ -1937,21 +1994,15 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     path: PathBuf::from(b.path.trim()),
                     fps: b.fps,
                 };
-                FileCamera::open_with_clock(cfg, clock)
-                    .map(CameraDevice::File)
-                    .map_err(|source| OpenError::Camera {
-                        device: name.to_owned(),
-                        path: b.path.clone(),
-                        source,
-                    })
+                Some(
+                    FileCamera::open_with_clock(cfg, clock)
+                        .map(CameraDevice::File)
+                        .map_err(camera_error(name, &b.path)),
+                )
             }
         };
-        match opened {
-            Ok(d) => {
-                cell.cameras.insert(name.to_owned(), d);
-            }
-            Err(e) => fail(&mut failed, name, e),
-        }
+        let Some(opened) = opened else { continue };
+        record(&mut cell.cameras, &mut failed, name, opened);
     }
 
     // Force sensors.
@@ -1959,13 +2010,9 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         let f = f.get_ref();
         let name = f.name();
         let opened = match f.backend.get_ref() {
-            ForceBackend::Sim(_) => match &sim {
-                Some(s) => s
-                    .monitored_force_sensor(name)
-                    .map(ForceSensorDevice::Sim)
-                    .map_err(sim_err(name)),
-                None => continue,
-            },
+            ForceBackend::Sim(_) => sim_device(sim.as_ref(), name, |s| {
+                s.monitored_force_sensor(name).map(ForceSensorDevice::Sim)
+            }),
             ForceBackend::Netft(b) => {
                 let cfg = netft_config(name, b).map_err(|m| {
                     loc(ValueError::invalid(
@@ -1975,21 +2022,19 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                 })?;
                 let detector = f.monitor.get_ref().detector().map_err(loc)?;
                 let address = cfg.address;
-                NetFt::open_with_clock(cfg, clock)
-                    .map(|d| ForceSensorDevice::Netft(Monitored::new(d, clock, detector)))
-                    .map_err(|source| OpenError::NetFt {
-                        device: name.to_owned(),
-                        address,
-                        source,
-                    })
+                Some(
+                    NetFt::open_with_clock(cfg, clock)
+                        .map(|d| ForceSensorDevice::Netft(Monitored::new(d, clock, detector)))
+                        .map_err(|source| OpenError::NetFt {
+                            device: name.to_owned(),
+                            address,
+                            source,
+                        }),
+                )
             }
         };
-        match opened {
-            Ok(d) => {
-                cell.force_sensors.insert(name.to_owned(), d);
-            }
-            Err(e) => fail(&mut failed, name, e),
-        }
+        let Some(opened) = opened else { continue };
+        record(&mut cell.force_sensors, &mut failed, name, opened);
     }
 
     // Operator inputs.
@@ -1997,35 +2042,23 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         let o = o.get_ref();
         let name = o.name();
         let opened = match o.backend.get_ref() {
-            OperatorInputBackend::Sim(_) => match &sim {
-                Some(s) => s
-                    .sim()
-                    .operator_input(name)
-                    .map(OperatorInputDevice::Sim)
-                    .map_err(sim_err(name)),
-                None => continue,
-            },
-            OperatorInputBackend::Evdev(_) => {
-                let Some(cfg) = o.evdev_config().map_err(loc)? else {
-                    continue;
-                };
+            OperatorInputBackend::Sim(_) => sim_device(sim.as_ref(), name, |s| {
+                s.sim().operator_input(name).map(OperatorInputDevice::Sim)
+            }),
+            OperatorInputBackend::Evdev(_) => o.evdev_config().map_err(loc)?.map(|cfg| {
                 EvdevInput::open_with_clock(cfg, clock)
                     .map(OperatorInputDevice::Evdev)
                     .map_err(|source| OpenError::Evdev {
                         device: name.to_owned(),
                         source,
                     })
-            }
+            }),
             // Not a device of its own: the cobot master is assembled from
             // the [cobot]'s wheels, cylinder and handle sensor.
-            OperatorInputBackend::Cobot(_) => continue,
+            OperatorInputBackend::Cobot(_) => None,
         };
-        match opened {
-            Ok(d) => {
-                cell.operator_inputs.insert(name.to_owned(), d);
-            }
-            Err(e) => fail(&mut failed, name, e),
-        }
+        let Some(opened) = opened else { continue };
+        record(&mut cell.operator_inputs, &mut failed, name, opened);
     }
 
     // Arms and their joints.
@@ -2037,19 +2070,16 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                 let Some(s) = &sim else { continue };
                 for j in a.joints.get_ref() {
                     let j = j.get_ref().name.get_ref();
-                    match s.sim().servo(j) {
-                        Ok(d) => {
-                            cell.servos.insert(j.clone(), ServoDevice::Sim(d));
-                        }
-                        Err(e) => fail(&mut failed, j, sim_err(j)(e)),
-                    }
+                    let opened = s.sim().servo(j).map(ServoDevice::Sim);
+                    record(&mut cell.servos, &mut failed, j, opened.map_err(sim_err(j)));
                 }
-                match s.sim().arm(name) {
-                    Ok(d) => {
-                        cell.arms.insert(name.to_owned(), ArmDevice::Sim(d));
-                    }
-                    Err(e) => fail(&mut failed, name, sim_err(name)(e)),
-                }
+                let opened = s.sim().arm(name).map(ArmDevice::Sim);
+                record(
+                    &mut cell.arms,
+                    &mut failed,
+                    name,
+                    opened.map_err(sim_err(name)),
+                );
             }
             ArmBackend::Canopen(b) => {
                 let t = transport(b.interface.as_ref(), b.port.as_ref());
@@ -2095,14 +2125,12 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     }),
                     None => CanopenArm::try_new(name, a.chain().map_err(loc)?, joints),
                 };
-                match arm {
-                    Ok(d) => {
-                        cell.arms.insert(name.to_owned(), ArmDevice::Canopen(d));
-                    }
-                    Err(e) => {
-                        failed.insert(name.to_owned(), Arc::new(e));
-                    }
-                }
+                record(
+                    &mut cell.arms,
+                    &mut failed,
+                    name,
+                    arm.map(ArmDevice::Canopen),
+                );
             }
         }
     }
@@ -2112,14 +2140,9 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
         let p = p.get_ref();
         let name = p.name();
         let opened = match p.backend.get_ref() {
-            ProjectorBackend::Sim {} => match &sim {
-                Some(s) => s
-                    .sim()
-                    .projector(name)
-                    .map(ProjectorDevice::Sim)
-                    .map_err(sim_err(name)),
-                None => continue,
-            },
+            ProjectorBackend::Sim {} => sim_device(sim.as_ref(), name, |s| {
+                s.sim().projector(name).map(ProjectorDevice::Sim)
+            }),
             ProjectorBackend::Canopen(b) => {
                 let (Some(t), Some(node)) = (
                     transport(b.interface.as_ref(), b.port.as_ref()),
@@ -2135,7 +2158,7 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                     transport: t.clone(),
                     source,
                 };
-                buses
+                let opened = buses
                     .network(name, &t, b.bitrate, None)
                     .and_then(|network| {
                         let port = network
@@ -2171,15 +2194,12 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                         Cia401Projector::new(io, wiring, pattern)
                             .map(ProjectorDevice::Canopen)
                             .map_err(io_err)
-                    })
+                    });
+                Some(opened)
             }
         };
-        match opened {
-            Ok(d) => {
-                cell.projectors.insert(name.to_owned(), d);
-            }
-            Err(e) => fail(&mut failed, name, e),
-        }
+        let Some(opened) = opened else { continue };
+        record(&mut cell.projectors, &mut failed, name, opened);
     }
 
     // The cobot.
@@ -2191,19 +2211,16 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
             CobotBackend::Sim(_) => {
                 if let Some(s) = &sim {
                     for w in &wheel_names {
-                        match s.sim().wheel(w) {
-                            Ok(d) => {
-                                cell.wheels.insert(w.clone(), WheelDevice::Sim(d));
-                            }
-                            Err(e) => fail(&mut failed, w, sim_err(w)(e)),
-                        }
+                        let opened = s.sim().wheel(w).map(WheelDevice::Sim);
+                        record(&mut cell.wheels, &mut failed, w, opened.map_err(sim_err(w)));
                     }
-                    match s.sim().cylinder(&cyl) {
-                        Ok(d) => {
-                            cell.cylinders.insert(cyl.clone(), CylinderDevice::Sim(d));
-                        }
-                        Err(e) => fail(&mut failed, &cyl, sim_err(&cyl)(e)),
-                    }
+                    let opened = s.sim().cylinder(&cyl).map(CylinderDevice::Sim);
+                    record(
+                        &mut cell.cylinders,
+                        &mut failed,
+                        &cyl,
+                        opened.map_err(sim_err(&cyl)),
+                    );
                 }
             }
             CobotBackend::Canopen(b) => {
@@ -2234,20 +2251,14 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                             position_mode: PositionMode::CyclicSync,
                         };
                         let drive = open_drive(&mut buses, &t, b.bitrate, &spec, eds.as_deref());
-                        let opened = drive.and_then(|d| {
-                            Cia402Wheel::new(d).map_err(|source| OpenError::Drive {
-                                device: w.clone(),
-                                node: node.get(),
-                                transport: t.clone(),
-                                source,
-                            })
-                        });
-                        match opened {
-                            Ok(d) => {
-                                cell.wheels.insert(w.clone(), WheelDevice::Canopen(d));
-                            }
-                            Err(e) => fail(&mut failed, w, e),
-                        }
+                        let opened = drive
+                            .and_then(|d| Cia402Wheel::new(d).map_err(drive_error(w, node, &t)));
+                        record(
+                            &mut cell.wheels,
+                            &mut failed,
+                            w,
+                            opened.map(WheelDevice::Canopen),
+                        );
                     }
                     if let Some(node) = node(b.cylinder_node_id) {
                         // The cylinder turns without end: the travel is
@@ -2271,33 +2282,20 @@ pub fn open(config: &CellConfig) -> Result<RealCell, ConfigError> {
                                 sync,
                                 position_mode: PositionMode::CyclicSync,
                             })
-                            .map_err(|detail| OpenError::Drive {
-                                device: cyl.clone(),
-                                node: node.get(),
-                                transport: t.clone(),
-                                source: Cia402Error::InvalidConfig {
+                            .map_err(|detail| {
+                                drive_error(&cyl, node, &t)(Cia402Error::InvalidConfig {
                                     device: cyl.clone(),
                                     detail,
-                                },
+                                })
                             })
                             .and_then(|spec| {
                                 open_drive(&mut buses, &t, b.bitrate, &spec, eds.as_deref())
                             })
                             .and_then(|d| {
-                                Cia402Cylinder::new(d).map_err(|source| OpenError::Drive {
-                                    device: cyl.clone(),
-                                    node: node.get(),
-                                    transport: t.clone(),
-                                    source,
-                                })
-                            });
-                        match opened {
-                            Ok(d) => {
-                                cell.cylinders
-                                    .insert(cyl.clone(), CylinderDevice::Canopen(d));
-                            }
-                            Err(e) => fail(&mut failed, &cyl, e),
-                        }
+                                Cia402Cylinder::new(d).map_err(drive_error(&cyl, node, &t))
+                            })
+                            .map(CylinderDevice::Canopen);
+                        record(&mut cell.cylinders, &mut failed, &cyl, opened);
                     }
                 }
             }

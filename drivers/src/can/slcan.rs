@@ -55,6 +55,8 @@ use hotcell_can::slcan::{
 use hotcell_can::{BusState, CanBus, CanFrame, ReceivedFrame};
 use hotcell_hal::{Clock, Error, ErrorKind, MonotonicClock, Timestamp};
 
+use crate::relink::{is_disconnect, write_and_drain};
+
 /// A byte stream to an slcan adapter whose read timeout the driver can set
 /// (it polls with a zero timeout and waits with the time left).
 pub trait SlcanPort: Read + Write {
@@ -224,18 +226,6 @@ impl Error for SlcanError {
     }
 }
 
-fn is_disconnect(e: &io::Error) -> bool {
-    use io::ErrorKind as K;
-    matches!(
-        e.kind(),
-        K::BrokenPipe
-            | K::UnexpectedEof
-            | K::ConnectionReset
-            | K::ConnectionAborted
-            | K::NotConnected
-    ) || matches!(e.raw_os_error(), Some(5 | 6 | 19)) // EIO, ENXIO, ENODEV
-}
-
 fn is_timeout(e: &io::Error) -> bool {
     matches!(
         e.kind(),
@@ -382,6 +372,11 @@ impl<P: SlcanPort, C: Clock> Slcan<P, C> {
         self.tx_events
     }
 
+    /// The port.
+    pub const fn port(&self) -> &P {
+        &self.port
+    }
+
     /// The port (e.g. to inspect it in a test).
     pub fn port_mut(&mut self) -> &mut P {
         &mut self.port
@@ -476,10 +471,7 @@ impl<P: SlcanPort, C: Clock> Slcan<P, C> {
         self.replies.clear();
         self.out.clear();
         cmd.encode(&mut self.out);
-        let r = self
-            .port
-            .write_all(&self.out)
-            .and_then(|()| self.port.flush());
+        let r = write_and_drain(&mut self.port, &self.out);
         r.map_err(|e| self.io_failed(cmd.name(), e))
     }
 
@@ -599,6 +591,54 @@ impl<P: SlcanPort, C: Clock> Slcan<P, C> {
             Ok(flags) if flags.bus_off() => SlcanError::BusOff { flags },
             Ok(flags) if flags.tx_fifo_full() => SlcanError::TxQueueFull { flags },
             _ => SlcanError::Refused { command },
+        }
+    }
+}
+
+/// The non-waiting halves of [`CanBus::send`], for the tokio side
+/// ([`super::tokio_io`]): the command goes out, then the reply is looked
+/// for in what has arrived, without waiting for more.
+impl<P: SlcanPort, C: Clock> Slcan<P, C> {
+    /// Writes the transmit command for `frame`. Returns the command's name
+    /// when the adapter will acknowledge it (none for silent dialects).
+    pub(crate) fn begin_transmit(
+        &mut self,
+        frame: &CanFrame,
+    ) -> Result<Option<&'static str>, SlcanError> {
+        let f = SlcanFrame::from_can(frame).ok_or(SlcanError::ErrorFrameNotSendable)?;
+        let cmd = Command::Transmit(f);
+        self.write_command(&cmd)?;
+        Ok(self.config.dialect.replies().then(|| cmd.name()))
+    }
+
+    /// Reads what is there (no wait) and takes the acknowledgement of
+    /// transmit `command` if it has come: `Some(Ok)` sent, `Some(Err)`
+    /// refused (the status flags say why, as [`CanBus::send`] reports it),
+    /// `None` not yet.
+    pub(crate) fn poll_transmit(
+        &mut self,
+        command: &'static str,
+    ) -> Option<Result<(), SlcanError>> {
+        loop {
+            match self.read_some(command, Duration::ZERO) {
+                Ok(true) => {}
+                Ok(false) => break,
+                Err(e) => return Some(Err(e)),
+            }
+        }
+        let r = self.replies.pop_front()?;
+        Some(match r {
+            Reply::Ok | Reply::Transmitted { .. } => Ok(()),
+            Reply::Error => Err(self.refused_frame(command)),
+            reply => Err(SlcanError::UnexpectedReply { command, reply }),
+        })
+    }
+
+    /// The error of transmit `command` unanswered within the reply timeout.
+    pub(crate) const fn transmit_unanswered(&self, command: &'static str) -> SlcanError {
+        SlcanError::NoReply {
+            command,
+            timeout: self.config.reply_timeout,
         }
     }
 }

@@ -578,6 +578,34 @@ impl<C: Clock> SocketCan<C> {
     }
 }
 
+impl<C: Clock> std::os::fd::AsFd for SocketCan<C> {
+    fn as_fd(&self) -> std::os::fd::BorrowedFd<'_> {
+        self.socket.as_fd()
+    }
+}
+
+impl<C: Clock> SocketCan<C> {
+    /// Puts the socket in non-blocking mode (or back): a send with the
+    /// socket buffer full then fails at once with `EAGAIN` (kind
+    /// [`ErrorKind::Busy`]) instead of waiting. Receiving polls before it
+    /// reads, so it behaves alike either way.
+    ///
+    /// # Errors
+    /// [`SocketCanError::Io`] when the kernel refuses.
+    pub fn set_nonblocking(&self, nonblocking: bool) -> Result<(), SocketCanError> {
+        self.socket
+            .set_nonblocking(nonblocking)
+            .map_err(|e| self.io(Operation::Configure, e))
+    }
+
+    /// Whether `e` is a send that would have blocked (`EAGAIN`; the
+    /// socket is non-blocking).
+    pub(crate) fn would_block(e: &SocketCanError) -> bool {
+        matches!(e, SocketCanError::Io { op: Operation::Send, source, .. }
+            if source.kind() == io::ErrorKind::WouldBlock)
+    }
+}
+
 impl<C: Clock> CanBus for SocketCan<C> {
     type Error = SocketCanError;
 

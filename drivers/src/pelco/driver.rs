@@ -12,9 +12,9 @@ use hotcell_hal::{
 };
 
 use super::codec::{Command, FrameParser, POSITION_SPAN, ProtocolError};
-use crate::relink::Relink;
 #[cfg(unix)]
 use crate::relink::serial_opener;
+use crate::relink::{Relink, is_disconnect, write_and_drain};
 
 /// Radians per wire position (a hundredth of a degree).
 pub const RAD_PER_POSITION: f64 = core::f64::consts::PI / 18_000.0;
@@ -197,18 +197,6 @@ impl Error for PelcoError {
             Self::InvalidData { .. } => ErrorKind::InvalidData,
         }
     }
-}
-
-fn is_disconnect(e: &io::Error) -> bool {
-    use io::ErrorKind as K;
-    matches!(
-        e.kind(),
-        K::BrokenPipe
-            | K::UnexpectedEof
-            | K::ConnectionReset
-            | K::ConnectionAborted
-            | K::NotConnected
-    ) || matches!(e.raw_os_error(), Some(5 | 6 | 19)) // EIO, ENXIO, ENODEV
 }
 
 /// A position reading.
@@ -480,10 +468,7 @@ impl<P: Read + Write, C: Clock> PelcoD<P, C> {
         }
         self.tx.clear();
         cmd.encode(self.config.address, &mut self.tx);
-        let r = self
-            .port
-            .write_all(&self.tx)
-            .and_then(|()| self.port.flush());
+        let r = write_and_drain(&mut self.port, &self.tx);
         r.map_err(|e| self.io_error(cmd, e))
     }
 

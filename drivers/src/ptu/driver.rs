@@ -16,9 +16,9 @@ use hotcell_hal::{
 use super::codec::{
     Axis, Command, MAX_LINE, ProtocolError, Query, Reply, ReplyValue, Setting, parse_reply,
 };
-use crate::relink::Relink;
 #[cfg(unix)]
 use crate::relink::serial_opener;
+use crate::relink::{Relink, is_disconnect, write_and_drain};
 use crate::scale::{Scale, ScaleError};
 
 /// Arc-seconds per radian.
@@ -230,18 +230,6 @@ pub fn refusal_kind(message: &str) -> ErrorKind {
     } else {
         ErrorKind::DeviceFault(PTU_FAULT)
     }
-}
-
-fn is_disconnect(e: &io::Error) -> bool {
-    use io::ErrorKind as K;
-    matches!(
-        e.kind(),
-        K::BrokenPipe
-            | K::UnexpectedEof
-            | K::ConnectionReset
-            | K::ConnectionAborted
-            | K::NotConnected
-    ) || matches!(e.raw_os_error(), Some(5 | 6 | 19)) // EIO, ENXIO, ENODEV
 }
 
 /// One axis' calibration, read from the unit at open.
@@ -693,10 +681,7 @@ impl<P: Read + Write, C: Clock> FlirPtu<P, C> {
         self.rx.clear();
         self.tx.clear();
         cmd.encode(&mut self.tx);
-        let r = self
-            .port
-            .write_all(&self.tx)
-            .and_then(|()| self.port.flush());
+        let r = write_and_drain(&mut self.port, &self.tx);
         r.map_err(|e| self.io_error(cmd, e))
     }
 
