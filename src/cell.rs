@@ -299,7 +299,8 @@ fn sim_error(config: &CellConfig, e: &SimError) -> ConfigError {
 }
 
 /// What [`health_note`] says of a device that was not opened.
-pub const REAL_BACKEND_NOTE: &str = "not opened (real backend; hotcell run arrives with issue 8)";
+pub const REAL_BACKEND_NOTE: &str =
+    "not opened (real backend: `hotcell selftest` and `hotcell run` open it)";
 
 /// The message of [`build_sim`] for a device with a real backend.
 fn real_backend(config: &CellConfig, name: &toml::Spanned<String>) -> ConfigError {
@@ -310,7 +311,7 @@ fn real_backend(config: &CellConfig, name: &toml::Spanned<String>) -> ConfigErro
         ConfigErrorKind::Build,
         &name.span(),
         format!(
-            "`{}` has the real backend `{kind}`: the simulator cannot build it; a cell with real backends needs `hotcell run` (issue 8)",
+            "`{}` has the real backend `{kind}`: the simulator cannot build it; a cell with real backends is opened by `hotcell::cell::real::open` (`hotcell selftest`, `hotcell run`)",
             name.get_ref()
         ),
     )

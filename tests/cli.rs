@@ -167,7 +167,7 @@ fn devices_of_a_real_cell_are_listed_not_opened() {
         let l = line(name);
         assert!(l.contains(backend), "{l}");
         assert!(
-            l.ends_with("not opened (real backend; hotcell run arrives with issue 8)"),
+            l.ends_with("not opened (real backend: `hotcell selftest` and `hotcell run` open it)"),
             "{l}"
         );
     }
