@@ -15,58 +15,12 @@ mod support;
 use core::time::Duration;
 
 use hotcell_can::slcan::{Command, DecodeError, Dialect};
-use hotcell_drivers::can::{
-    AsyncCan, AsyncCanError, CanBus, CanFrame, CanId, ReceivedFrame, Slcan, SlcanConfig,
-    SlcanError, VirtualBus, VirtualBusConfig, VirtualEndpoint,
-};
-use hotcell_hal::{Error, ErrorKind, ManualClock, Timestamp};
-use hotcell_sim::emulate::slcan::SlcanAdapterHandle;
-use serialport::TTYPort;
-use support::{SLCAN_WAIT, slcan_adapter as adapter, slcan_link_config as link_config};
-
-type Link = Slcan<TTYPort, ManualClock>;
+use hotcell_drivers::can::{AsyncCan, AsyncCanError, CanBus, CanFrame, ReceivedFrame, SlcanError};
+use hotcell_hal::{Error, ErrorKind, Timestamp};
+use support::{SLCAN_WAIT, sample_frames as frames, slcan_line as line};
 
 /// A guard on every await: far longer than anything should take.
 const GUARD: Duration = Duration::from_secs(10);
-
-struct Line {
-    clock: ManualClock,
-    peer: VirtualEndpoint,
-    link: Link,
-    handle: SlcanAdapterHandle,
-}
-
-fn line(dialect: Dialect, timestamps: bool) -> Line {
-    let clock = ManualClock::new();
-    let bus = VirtualBus::new(clock.clone(), VirtualBusConfig::default());
-    let peer = bus.endpoint();
-    let (port, handle) = adapter(&bus, dialect, None);
-    let link = Slcan::with_clock(
-        port,
-        SlcanConfig {
-            timestamps,
-            ..link_config(dialect)
-        },
-        clock.clone(),
-    )
-    .unwrap();
-    Line {
-        clock,
-        peer,
-        link,
-        handle,
-    }
-}
-
-fn frames() -> Vec<CanFrame> {
-    vec![
-        CanFrame::standard(0x123, &[1, 2, 3]).unwrap(),
-        CanFrame::standard(0x7FF, &[]).unwrap(),
-        CanFrame::try_new(CanId::extended(0x1ABC_DEF0).unwrap(), &[0xFF; 8]).unwrap(),
-        CanFrame::remote(CanId::standard(0x605).unwrap(), 8).unwrap(),
-        CanFrame::remote(CanId::extended(0x42).unwrap(), 0).unwrap(),
-    ]
-}
 
 fn block_on<F: Future>(f: F) -> F::Output {
     tokio::runtime::Builder::new_current_thread()

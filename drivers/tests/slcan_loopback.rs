@@ -18,65 +18,24 @@ use core::time::Duration;
 use hotcell_can::canopen::NodeId;
 use hotcell_can::slcan::{Bitrate, Command, DecodeError, Dialect};
 use hotcell_drivers::can::{
-    BusState, CanBus, CanFrame, CanId, Slcan, SlcanConfig, SlcanError, VirtualBus,
-    VirtualBusConfig, VirtualEndpoint,
+    BusState, CanBus, CanFrame, Slcan, SlcanConfig, SlcanError, VirtualBus, VirtualBusConfig,
 };
 use hotcell_drivers::canopen::SdoClient;
 use hotcell_drivers::cia402::{Cia402Config, Cia402Servo};
 use hotcell_hal::conformance::{Harness, servo};
 use hotcell_hal::servo::{Servo, ServoPosition};
 use hotcell_hal::{Device, Error, ErrorKind, FaultCode, Health, ManualClock, Timestamp};
-use hotcell_sim::emulate::slcan::SlcanAdapterHandle;
 use hotcell_sim::{FaultKind, FaultSpec};
 use serialport::TTYPort;
 use support::{
-    CYCLE, HB_TIMEOUT, OnSlcan, SLCAN_WAIT as WAIT, ServoRig as Rig, run, slcan_adapter as adapter,
-    slcan_link_config as link_config,
+    CYCLE, HB_TIMEOUT, OnSlcan, SLCAN_WAIT as WAIT, ServoRig as Rig, run, sample_frames as frames,
+    slcan_adapter as adapter, slcan_line as line, slcan_link_config as link_config,
 };
 
 type Link = Slcan<TTYPort, ManualClock>;
 type Drive = Cia402Servo<Link, ManualClock>;
 
 // ----- the transport alone ------------------------------------------------
-
-struct Line {
-    clock: ManualClock,
-    peer: VirtualEndpoint,
-    link: Link,
-    handle: SlcanAdapterHandle,
-}
-
-fn line(dialect: Dialect, timestamps: bool) -> Line {
-    let clock = ManualClock::new();
-    let bus = VirtualBus::new(clock.clone(), VirtualBusConfig::default());
-    let peer = bus.endpoint();
-    let (port, handle) = adapter(&bus, dialect, None);
-    let link = Slcan::with_clock(
-        port,
-        SlcanConfig {
-            timestamps,
-            ..link_config(dialect)
-        },
-        clock.clone(),
-    )
-    .unwrap();
-    Line {
-        clock,
-        peer,
-        link,
-        handle,
-    }
-}
-
-fn frames() -> Vec<CanFrame> {
-    vec![
-        CanFrame::standard(0x123, &[1, 2, 3]).unwrap(),
-        CanFrame::standard(0x7FF, &[]).unwrap(),
-        CanFrame::try_new(CanId::extended(0x1ABC_DEF0).unwrap(), &[0xFF; 8]).unwrap(),
-        CanFrame::remote(CanId::standard(0x605).unwrap(), 8).unwrap(),
-        CanFrame::remote(CanId::extended(0x42).unwrap(), 0).unwrap(),
-    ]
-}
 
 fn recv(link: &mut Link) -> hotcell_drivers::can::ReceivedFrame {
     link.receive(WAIT)

@@ -1012,3 +1012,56 @@ pub fn emcy_quick_stops_the_others<T: Transport>(t: &T) {
     }
     assert_eq!(h.net.emergencies().len(), 1);
 }
+
+/// The slcan transport of the loopback tests: our driver on a pty to the
+/// emulated adapter, on the injected clock.
+pub type SlcanLink = Slcan<serialport::TTYPort, ManualClock>;
+
+/// An slcan line: the driver's link through the emulated adapter to a
+/// virtual bus, a peer endpoint on that bus, and the adapter's handle.
+pub struct SlcanLine {
+    /// The injected clock of the bus and the link.
+    pub clock: ManualClock,
+    /// Another endpoint on the adapter's bus.
+    pub peer: VirtualEndpoint,
+    /// The driver's link.
+    pub link: SlcanLink,
+    /// The emulated adapter.
+    pub handle: hotcell_sim::emulate::slcan::SlcanAdapterHandle,
+}
+
+/// An [`SlcanLine`] in `dialect`, with or without adapter timestamps.
+pub fn slcan_line(dialect: Dialect, timestamps: bool) -> SlcanLine {
+    let clock = ManualClock::new();
+    let bus = VirtualBus::new(clock.clone(), VirtualBusConfig::default());
+    let peer = bus.endpoint();
+    let (port, handle) = slcan_adapter(&bus, dialect, None);
+    let link = Slcan::with_clock(
+        port,
+        SlcanConfig {
+            timestamps,
+            ..slcan_link_config(dialect)
+        },
+        clock.clone(),
+    )
+    .unwrap();
+    SlcanLine {
+        clock,
+        peer,
+        link,
+        handle,
+    }
+}
+
+/// Frames of every shape: standard and extended, data and remote, empty
+/// and full.
+pub fn sample_frames() -> Vec<hotcell_can::CanFrame> {
+    use hotcell_can::{CanFrame, CanId};
+    vec![
+        CanFrame::standard(0x123, &[1, 2, 3]).unwrap(),
+        CanFrame::standard(0x7FF, &[]).unwrap(),
+        CanFrame::try_new(CanId::extended(0x1ABC_DEF0).unwrap(), &[0xFF; 8]).unwrap(),
+        CanFrame::remote(CanId::standard(0x605).unwrap(), 8).unwrap(),
+        CanFrame::remote(CanId::extended(0x42).unwrap(), 0).unwrap(),
+    ]
+}
