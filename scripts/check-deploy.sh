@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Checks the deployment assets: `systemd-analyze verify` on the systemd unit
-# (with ExecStart pointing at the built binary, since verify requires an
+# Checks the deployment assets: `systemd-analyze verify` on the systemd units
+# (the daemon's, and the controllers' template as instance `cobot`; with
+# ExecStart pointing at the built binary, since verify requires an
 # executable), and scripts/install.sh staged twice into a scratch DESTDIR
 # (it must be idempotent and keep an edited config).
 #
@@ -44,13 +45,25 @@ if [[ -n "$out" ]]; then
 fi
 echo "check-deploy: ok: systemd-analyze verify deploy/hotcell.service"
 
+# 1b. The controllers' template unit, as an instance (hotcell-control@cobot).
+sed "s|/usr/local/bin/hotcell|$binary|g" "$here/deploy/hotcell-control@.service" > "$work/hotcell-control@cobot.service"
+if ! out=$(systemd-analyze verify "$work/hotcell-control@cobot.service" 2>&1) || [[ -n "$out" ]]; then
+    echo "$out" >&2
+    echo "check-deploy: FAIL: systemd-analyze verify deploy/hotcell-control@.service" >&2
+    exit 1
+fi
+# Its ExecStart names a controller the binary has.
+"$binary" control --help | grep -q '^  cobot ' \
+    || { echo "check-deploy: FAIL: \`hotcell control\` has no \`cobot\` controller" >&2; exit 1; }
+echo "check-deploy: ok: systemd-analyze verify deploy/hotcell-control@.service (instance cobot)"
+
 # 2. install.sh, staged twice.
 bash -n "$here/scripts/install.sh"
 stage="$work/root"
 DESTDIR="$stage" PREFIX=/usr/local "$here/scripts/install.sh" --binary "$binary" >/dev/null
 echo "# edited" >> "$stage/etc/hotcell/cell.toml"
 DESTDIR="$stage" PREFIX=/usr/local "$here/scripts/install.sh" --binary "$binary" >/dev/null
-for f in usr/local/bin/hotcell etc/hotcell/cell.toml etc/udev/rules.d/99-hotcell.rules etc/systemd/system/hotcell.service; do
+for f in usr/local/bin/hotcell etc/hotcell/cell.toml etc/udev/rules.d/99-hotcell.rules etc/systemd/system/hotcell.service etc/systemd/system/hotcell-control@.service; do
     [[ -e "$stage/$f" ]] || { echo "check-deploy: FAIL: install.sh did not install /$f" >&2; exit 1; }
 done
 tail -n 1 "$stage/etc/hotcell/cell.toml" | grep -qx "# edited" \
@@ -59,4 +72,6 @@ tail -n 1 "$stage/etc/hotcell/cell.toml" | grep -qx "# edited" \
     || { echo "check-deploy: FAIL: the installed config does not check" >&2; exit 1; }
 cmp -s "$here/deploy/hotcell.service" "$stage/etc/systemd/system/hotcell.service" \
     || { echo "check-deploy: FAIL: the installed unit differs from deploy/hotcell.service" >&2; exit 1; }
+cmp -s "$here/deploy/hotcell-control@.service" "$stage/etc/systemd/system/hotcell-control@.service" \
+    || { echo "check-deploy: FAIL: the installed unit differs from deploy/hotcell-control@.service" >&2; exit 1; }
 echo "check-deploy: ok: scripts/install.sh (staged twice, idempotent, config kept)"

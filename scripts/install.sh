@@ -6,12 +6,14 @@
 #   - the udev rules to /etc/udev/rules.d/99-hotcell.rules,
 #   - the CAN buses' systemd-networkd files (bitrate, bus-off restart) to
 #     /etc/systemd/network/,
-#   - the systemd unit to /etc/systemd/system/hotcell.service.
+#   - the systemd units to /etc/systemd/system/hotcell.service (the daemon)
+#     and hotcell-control@.service (a controller: hotcell-control@cobot).
 #
 # Usage (as root, from the repository):
 #   cargo build --release --bin hotcell
 #   scripts/install.sh [--binary PATH] [--config PATH]
-# Then: systemctl enable --now hotcell; hotcell status
+# Then: systemctl enable --now hotcell; hotcell status;
+#       systemctl start hotcell-control@cobot (the cobot controller)
 #
 # DESTDIR=DIR stages every file under DIR instead and skips what changes
 # the running system (users, udevadm, systemctl): scripts/check-deploy.sh
@@ -28,7 +30,7 @@ while (($#)); do
     case "$1" in
         --binary) binary="$2"; shift 2 ;;
         --config) config="$2"; shift 2 ;;
-        -h|--help) sed -n '2,19p' "${BASH_SOURCE[0]}"; exit 0 ;;
+        -h|--help) sed -n '2,20p' "${BASH_SOURCE[0]}"; exit 0 ;;
         *) echo "install.sh: unknown argument: $1" >&2; exit 2 ;;
     esac
 done
@@ -90,13 +92,19 @@ chmod 0644 "$unit.tmp"
 mv "$unit.tmp" "$unit"
 say "installed /etc/systemd/system/hotcell.service"
 
+control_unit="$dest/etc/systemd/system/hotcell-control@.service"
+sed "s|/usr/local/bin/hotcell|$prefix/bin/hotcell|g" "$here/deploy/hotcell-control@.service" > "$control_unit.tmp"
+chmod 0644 "$control_unit.tmp"
+mv "$control_unit.tmp" "$control_unit"
+say "installed /etc/systemd/system/hotcell-control@.service"
+
 if [[ -z "$dest" ]]; then
     if command -v udevadm >/dev/null && [[ -d /run/udev ]]; then
         udevadm control --reload && udevadm trigger
     fi
     if [[ -d /run/systemd/system ]]; then
         systemctl daemon-reload
-        say "enable and start with: systemctl enable --now hotcell"
+        say "enable and start with: systemctl enable --now hotcell; then a controller: systemctl start hotcell-control@cobot"
     else
         say "systemd is not running here: the unit is installed but not loaded"
     fi

@@ -1111,6 +1111,28 @@ impl ForceBackend {
             Self::Netft(_) => BackendKind::Netft,
         }
     }
+
+    /// The sensor's full scale per axis, as its device reports it
+    /// (`ForceSensor::range`): a simulated sensor's `force_range` and
+    /// `torque_range`; a Net F/T's, or without them what the wire's 32-bit
+    /// counts can express.
+    #[must_use]
+    pub fn range(&self) -> hotcell_hal::force::Wrench {
+        let (f, t) = match self {
+            Self::Sim(p) => (p.force_range, p.torque_range),
+            Self::Netft(b) => {
+                let wire = f64::from(i32::MAX);
+                (
+                    b.force_range.unwrap_or(wire / b.counts_per_force),
+                    b.torque_range.unwrap_or(wire / b.counts_per_torque),
+                )
+            }
+        };
+        hotcell_hal::force::Wrench::from_parts(
+            nalgebra::Vector3::repeat(f),
+            nalgebra::Vector3::repeat(t),
+        )
+    }
 }
 
 /// `kind = "netft"`: an ATI Net F/T streaming RDT records over UDP.
@@ -1273,6 +1295,16 @@ impl CobotBackend {
         match self {
             Self::Sim(_) => BackendKind::Sim,
             Self::Canopen(_) => BackendKind::Canopen,
+        }
+    }
+
+    /// The power cylinder's radius, m (the wheels' transmission ratio), on
+    /// any backend (validated finite and > 0).
+    #[must_use]
+    pub const fn cylinder_radius(&self) -> f64 {
+        match self {
+            Self::Sim(p) => p.cylinder_radius,
+            Self::Canopen(b) => b.cylinder_radius,
         }
     }
 }

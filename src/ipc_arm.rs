@@ -123,8 +123,7 @@ impl Arm for IpcArm {
 
     fn joint_states(&mut self, out: &mut [JointState]) -> Result<(), IpcDeviceError> {
         self.check_len("joint state buffer", out.len())?;
-        let m = self.states.get()?;
-        let n = m.write_states(out);
+        let n = self.states.get_ref()?.write_states(out);
         if n == out.len() {
             Ok(())
         } else {

@@ -66,15 +66,26 @@
 //!   a file that does not read) (`replay.rs`).
 //!
 //! - `hotcell run CONFIG [--name CELL] [--heartbeat-deadline N]
-//!   [--rt-priority P] [--lock-memory] [--duration S] [--record FILE.mcap]
-//!   [--sim-control]` runs the cell daemon (`run.rs`; `--record` writes an
-//!   MCAP recording, `--sim-control` accepts test fault injection). A
+//!   [--rt-priority P] [--lock-memory] [--duration S] [--record FILE.mcap
+//!   | --record-dir DIR [--record-keep N]] [--record-compression C]
+//!   [--no-record] [--seed N] [--sim-control]` runs the cell daemon
+//!   (`run.rs`; `--record` writes an MCAP recording, `--record-dir` one
+//!   per run named by the start time, zstd-compressed by default;
+//!   `--sim-control` accepts test fault injection). A
 //!   config with real backends is opened with its drivers
 //!   (`hotcell::cell::real`); a device that does not open refuses the start
 //!   (exit 1, the reasons printed), and `--lockstep`/`--sim-control` are
 //!   refused on it (exit 2);
 //!   `hotcell status [CONFIG] [--name CELL]` prints its loop lateness and
 //!   safety state (exit 1 when no daemon answers).
+//! - `hotcell control CONFIG teleauto-cut|cobot [--cell NAME] [--seed N]
+//!   [--record FILE.mcap] [--wait S]` runs a controller in its own process
+//!   against the running daemon (`control.rs`): the demo's teleautonomy
+//!   cut (lockstep, `--sim-control`; prints its figures, exit 0 when it
+//!   completed) or the cobot controller (`--guidance free|saw-approach`,
+//!   until SIGINT/SIGTERM or `--cycles N`, exit 0); exit 1 on the safe
+//!   state, a lost or absent daemon (the reason printed), 2 for a bad
+//!   config. `--record` writes its HAL tape for `hotcell replay`.
 //! - `hotcell measure [CONFIG] [--sensor NAME] [--json] [--out DIR]` runs
 //!   one structured-light measurement of the pipe on the simulated cell and
 //!   prints its radius, axis point and direction with their σ in the robot
@@ -100,6 +111,7 @@ use std::process::ExitCode;
 
 mod camera_cli;
 mod can_cli;
+mod control;
 mod run;
 
 use hotcell::measure;
@@ -151,6 +163,9 @@ enum Command {
     Camera(camera_cli::CameraCommand),
     /// Run the cell daemon: fixed-rate loop, iceoryx2 services, safety supervisor.
     Run(run::RunArgs),
+    /// Run a controller in this process against a running daemon
+    /// (`teleauto-cut`, `cobot`) over iceoryx2.
+    Control(control::ControlArgs),
     /// Print the running daemon's loop lateness and safety state.
     Status(run::StatusArgs),
     /// Engage (or with --reset release) the operator console's E-stop of a running cell.
@@ -251,6 +266,7 @@ fn main() -> ExitCode {
         Command::Can(a) => Ok(can_cli::run(&a)),
         Command::Camera(c) => camera_cli::run(c),
         Command::Run(a) => run::run(&a),
+        Command::Control(a) => control::run(&a),
         Command::Status(a) => run::status(&a),
         Command::Estop(a) => run::estop(&a),
         Command::Demo {

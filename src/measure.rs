@@ -1,6 +1,11 @@
 //! `hotcell measure [CONFIG] [--sensor NAME] [--aim] [--json] [--out DIR]`:
-//! one structured-light measurement of the pipe on the configured cell (the
-//! simulator), reported in the robot base frame.
+//! one structured-light measurement of the pipe on the configured cell,
+//! reported in the robot base frame: on the simulator ([`SimRig`]), or, for
+//! a config with real backends, on the cell's drivers opened by the real
+//! assembly ([`RealRig`], in wall time; a mixed cell's simulated part
+//! stepped as time passes). The measurement is one piece of code over
+//! where its devices come from ([`MeasureRig`]); the out-of-process cut
+//! runs it on the daemon's devices over iceoryx2 (`crate::teleauto_ipc`).
 //!
 //! 1. **Sensor.** A structured-light sensor is a pan/tilt unit carrying one
 //!    camera and one projector; it is named after the unit without its
@@ -40,9 +45,15 @@
 //!    `DIR/grid.png` (the frame with every detection marked red and every
 //!    correspondence used by the fit green), `DIR/range.png` (the range
 //!    map, depth colour-coded at each point's pixel) and `DIR/range.csv`
-//!    (every triangulated point, camera frame).
+//!    (every triangulated point, camera frame). On a real cell there is no
+//!    ground truth: the chain's error against the simulator is left out
+//!    (`chain_error_m`/`_rad` null in the JSON), and the time is wall time.
+//!    A real pan/tilt unit's head (height, encoder resolution) is the
+//!    reference unit's, as its simulated stand-in's.
 
 use core::time::Duration;
+use std::collections::BTreeMap;
+use std::collections::btree_map::Entry;
 use std::io::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -51,19 +62,24 @@ use crate::cell::SimCellHandle;
 use crate::config::{self, CellConfig, MountConfig, PanTiltBackend, ShapeKind};
 use crate::selftest::SimPacer;
 use anyhow::{Context as _, bail};
+use hotcell_controllers::pacer::Pacer;
 use hotcell_controllers::perception::correspond::CorrespondenceConfig;
 use hotcell_controllers::perception::detect::Detector;
 use hotcell_controllers::perception::scan::{
     InspectionConfig, InspectionError, Scanner, SensorGeometry, ViewRecord,
 };
 use hotcell_controllers::perception::{CylinderMeasurement, Perception, PerceptionConfig};
+use hotcell_hal::ErrorType;
 use hotcell_hal::Timestamp;
 use hotcell_hal::camera::{
-    Camera as _, CameraCalibration as _, CameraIntrinsics, FrameFormat, OwnedFrame, PixelFormat,
+    Camera, CameraCalibration, CameraIntrinsics, FrameFormat, OwnedFrame, PixelFormat,
 };
-use hotcell_hal::pantilt::{PanTilt as _, PanTiltPair};
-use hotcell_hal::projector::{BeamPattern, Projector as _};
+use hotcell_hal::pantilt::{PanTilt, PanTiltPair};
+use hotcell_hal::projector::{BeamPattern, Projector};
 use hotcell_hal::servo::{Arm as _, JointState};
+use hotcell_sim::{SimCamera, SimPanTilt, SimProjector};
+
+use crate::cell::real::{self, CameraDevice, PanTiltDevice, ProjectorDevice, RealCell, RealPacer};
 use nalgebra::{Isometry3, Point2, Point3, Translation3, UnitQuaternion, Vector3};
 
 /// `hotcell measure` arguments.
@@ -125,6 +141,291 @@ impl Sensor {
     }
 }
 
+/// A structured-light sensor's devices and the pacer its measurement
+/// advances time with, borrowed together from a [`MeasureRig`].
+pub struct SensorDevices<'a, R: MeasureRig + ?Sized> {
+    /// The pan/tilt unit.
+    pub pan_tilt: &'a mut R::PanTilt,
+    /// The camera on its head.
+    pub camera: &'a mut R::Camera,
+    /// The projector on its head.
+    pub projector: &'a mut R::Projector,
+    /// Time: stepping the simulator, sleeping, or the lockstep daemon's
+    /// cycles.
+    pub pacer: &'a mut R::Pacer,
+}
+
+/// Where a measurement's devices come from: the simulator ([`SimRig`],
+/// `hotcell measure` and the demo), a real cell's drivers
+/// ([`RealRig`]), or another process's cell over iceoryx2
+/// (`crate::teleauto_ipc`). The measurement itself ([`measure_pipe_with`],
+/// [`aim_and_measure_pipe_with`]) is the same code on each; the sensors,
+/// their mounts and head geometry are the config's.
+pub trait MeasureRig {
+    /// Pan/tilt units.
+    type PanTilt: PanTilt<Error: Send + Sync + 'static> + 'static;
+    /// Cameras.
+    type Camera: CameraCalibration<Error: Send + Sync + 'static> + 'static;
+    /// Projectors.
+    type Projector: Projector<Error: Send + Sync + 'static> + 'static;
+    /// The clock and the waits.
+    type Pacer: Pacer;
+
+    /// The devices of the sensor of `unit`, `camera` and `projector`, and
+    /// the pacer.
+    ///
+    /// # Errors
+    /// A device that does not open.
+    fn sensor(
+        &mut self,
+        unit: &str,
+        camera: &str,
+        projector: &str,
+    ) -> anyhow::Result<SensorDevices<'_, Self>>;
+
+    /// The measured joint positions of `arm` now, rad (for a sensor
+    /// riding on it).
+    ///
+    /// # Errors
+    /// The arm is unknown or its joints cannot be read.
+    fn joint_positions(&mut self, arm: &str) -> anyhow::Result<Vec<f64>>;
+
+    /// The cell clock.
+    fn now(&self) -> Timestamp;
+
+    /// Ground truth `world_from_optical` of `camera` when the cell is
+    /// simulated (the chain's error is reported against it); `None` on a
+    /// real cell.
+    ///
+    /// # Errors
+    /// The camera is unknown to the simulator.
+    fn world_from_optical(&self, camera: &str) -> anyhow::Result<Option<Isometry3<f64>>>;
+}
+
+/// `map[name]`, opened by `open` the first time.
+fn cached<'m, D>(
+    map: &'m mut BTreeMap<String, D>,
+    name: &str,
+    open: impl FnOnce(&str) -> anyhow::Result<D>,
+) -> anyhow::Result<&'m mut D> {
+    Ok(match map.entry(name.to_owned()) {
+        Entry::Occupied(e) => e.into_mut(),
+        Entry::Vacant(v) => v.insert(open(name)?),
+    })
+}
+
+/// The simulated cell as a [`MeasureRig`]: its devices, stepped in lockstep
+/// by the measurement ([`SimPacer`]).
+pub struct SimRig<'a> {
+    cell: &'a SimCellHandle,
+    pacer: SimPacer,
+    pan_tilts: BTreeMap<String, SimPanTilt>,
+    cameras: BTreeMap<String, SimCamera>,
+    projectors: BTreeMap<String, SimProjector>,
+}
+
+impl<'a> SimRig<'a> {
+    /// The devices of `cell`.
+    #[must_use]
+    pub fn new(cell: &'a SimCellHandle) -> Self {
+        Self {
+            cell,
+            pacer: SimPacer::new(cell.sim()),
+            pan_tilts: BTreeMap::new(),
+            cameras: BTreeMap::new(),
+            projectors: BTreeMap::new(),
+        }
+    }
+}
+
+impl MeasureRig for SimRig<'_> {
+    type PanTilt = SimPanTilt;
+    type Camera = SimCamera;
+    type Projector = SimProjector;
+    type Pacer = SimPacer;
+
+    fn sensor(
+        &mut self,
+        unit: &str,
+        camera: &str,
+        projector: &str,
+    ) -> anyhow::Result<SensorDevices<'_, Self>> {
+        let sim = self.cell.sim();
+        Ok(SensorDevices {
+            pan_tilt: cached(&mut self.pan_tilts, unit, |n| Ok(sim.pan_tilt(n)?))?,
+            camera: cached(&mut self.cameras, camera, |n| Ok(sim.camera(n)?))?,
+            projector: cached(&mut self.projectors, projector, |n| Ok(sim.projector(n)?))?,
+            pacer: &mut self.pacer,
+        })
+    }
+
+    fn joint_positions(&mut self, arm: &str) -> anyhow::Result<Vec<f64>> {
+        let mut a = self.cell.sim().arm(arm)?;
+        let mut js = vec![
+            JointState {
+                stamp: Timestamp::ZERO,
+                position: 0.0,
+                velocity: 0.0,
+                effort: 0.0,
+            };
+            a.dof()
+        ];
+        a.joint_states(&mut js)?;
+        Ok(js.iter().map(|j| j.position).collect())
+    }
+
+    fn now(&self) -> Timestamp {
+        self.cell.sim().now()
+    }
+
+    fn world_from_optical(&self, camera: &str) -> anyhow::Result<Option<Isometry3<f64>>> {
+        Ok(Some(self.cell.sim().optical_pose(camera)?))
+    }
+}
+
+/// A camera with the config's intrinsics: a real camera's driver (V4L2,
+/// recorded images) knows no calibration, the cell config does.
+#[derive(Debug)]
+pub struct Calibrated<C> {
+    camera: C,
+    intrinsics: CameraIntrinsics,
+}
+
+impl<C: Camera> Calibrated<C> {
+    /// `camera` calibrated with `intrinsics`.
+    #[must_use]
+    pub const fn new(camera: C, intrinsics: CameraIntrinsics) -> Self {
+        Self { camera, intrinsics }
+    }
+}
+
+impl<C: Camera> ErrorType for Calibrated<C> {
+    type Error = C::Error;
+}
+
+impl<C: Camera> Camera for Calibrated<C> {
+    fn format(&mut self) -> Result<FrameFormat, C::Error> {
+        self.camera.format()
+    }
+
+    fn capture(&mut self) -> Result<hotcell_hal::camera::Frame<'_>, C::Error> {
+        self.camera.capture()
+    }
+}
+
+impl<C: Camera> CameraCalibration for Calibrated<C> {
+    fn intrinsics(&self) -> CameraIntrinsics {
+        self.intrinsics
+    }
+}
+
+/// A cell with real backends as a [`MeasureRig`] ([`real::open`], the
+/// assembly `hotcell selftest` and `hotcell run` use): its drivers, in
+/// wall time ([`RealPacer`]: sleeps, runs the CAN buses' cycles and steps
+/// a mixed cell's simulated part). Cameras are calibrated with the
+/// config's intrinsics; there is no ground truth.
+pub struct RealRig<'c> {
+    config: &'c CellConfig,
+    cell: RealCell,
+    pacer: RealPacer,
+    pan_tilts: BTreeMap<String, PanTiltDevice>,
+    cameras: BTreeMap<String, Calibrated<CameraDevice>>,
+    projectors: BTreeMap<String, ProjectorDevice>,
+}
+
+impl<'c> RealRig<'c> {
+    /// The devices of `cell`, opened from `config`.
+    #[must_use]
+    pub fn new(config: &'c CellConfig, cell: RealCell) -> Self {
+        let pacer = cell.pacer();
+        Self {
+            config,
+            cell,
+            pacer,
+            pan_tilts: BTreeMap::new(),
+            cameras: BTreeMap::new(),
+            projectors: BTreeMap::new(),
+        }
+    }
+}
+
+impl MeasureRig for RealRig<'_> {
+    type PanTilt = PanTiltDevice;
+    type Camera = Calibrated<CameraDevice>;
+    type Projector = ProjectorDevice;
+    type Pacer = RealPacer;
+
+    fn sensor(
+        &mut self,
+        unit: &str,
+        camera: &str,
+        projector: &str,
+    ) -> anyhow::Result<SensorDevices<'_, Self>> {
+        let Self {
+            config,
+            cell,
+            pacer,
+            pan_tilts,
+            cameras,
+            projectors,
+        } = self;
+        let intrinsics = config
+            .camera
+            .iter()
+            .map(|c| c.get_ref())
+            .find(|c| c.name() == camera)
+            .with_context(|| format!("no camera `{camera}` in the config"))?
+            .intrinsics()
+            .map_err(|e| config.locate(e))?;
+        Ok(SensorDevices {
+            pan_tilt: cached(pan_tilts, unit, |n| Ok(cell.take_pan_tilt(n)?))?,
+            camera: cached(cameras, camera, |n| {
+                Ok(Calibrated::new(cell.take_camera(n)?, intrinsics))
+            })?,
+            projector: cached(projectors, projector, |n| Ok(cell.take_projector(n)?))?,
+            pacer,
+        })
+    }
+
+    fn joint_positions(&mut self, arm: &str) -> anyhow::Result<Vec<f64>> {
+        let a = self.cell.arm(arm)?;
+        let mut js = vec![
+            JointState {
+                stamp: Timestamp::ZERO,
+                position: 0.0,
+                velocity: 0.0,
+                effort: 0.0,
+            };
+            a.dof()
+        ];
+        a.joint_states(&mut js)?;
+        Ok(js.iter().map(|j| j.position).collect())
+    }
+
+    fn now(&self) -> Timestamp {
+        self.pacer.now()
+    }
+
+    fn world_from_optical(&self, _camera: &str) -> anyhow::Result<Option<Isometry3<f64>>> {
+        Ok(None)
+    }
+}
+
+/// `base_from_cam` against the simulator's optical pose (m, rad), when the
+/// rig knows it.
+fn chain_error<R: MeasureRig + ?Sized>(
+    rig: &R,
+    world_from_base: &Isometry3<f64>,
+    camera: &str,
+    base_from_cam: &Isometry3<f64>,
+) -> anyhow::Result<Option<(f64, f64)>> {
+    Ok(rig.world_from_optical(camera)?.map(|w| {
+        let truth = world_from_base.inverse() * w;
+        let d = truth.inverse() * base_from_cam;
+        (d.translation.vector.norm(), d.rotation.angle())
+    }))
+}
+
 /// A sensor aimed at the pipe, with its predicted view.
 struct Plan {
     aim: PanTiltPair,
@@ -177,7 +478,13 @@ fn sensors(config: &CellConfig) -> Vec<Sensor> {
         });
         let (head_height, resolution) = match pt.backend.get_ref() {
             PanTiltBackend::Sim(p) => (p.head_height, p.resolution),
-            _ => continue,
+            // A real unit: the reference unit's head (its simulated
+            // stand-in's, a FLIR PTU-D46: 185.1428″ per position, the tilt
+            // axis 0.08 m above the base).
+            _ => {
+                let d = hotcell_sim::SimPanTiltParams::default();
+                (d.head_height, d.resolution)
+            }
         };
         let sigma = resolution.abs() / 12f64.sqrt();
         let angle_sigma = PanTiltPair::new(sigma, sigma);
@@ -224,37 +531,27 @@ fn world_from_base(config: &CellConfig) -> (String, Isometry3<f64>) {
     )
 }
 
-/// `base_from_mount`: where the unit's base is, from the arm's measured
-/// joints when it rides on the arm.
-fn base_from_mount(
+/// `base_from_mount`: where the unit's base is: a world mount from the
+/// config, an arm mount from the arm's measured joints (`rig`) through the
+/// config's kinematic chain.
+fn base_from_mount<R: MeasureRig + ?Sized>(
     config: &CellConfig,
-    cell: &SimCellHandle,
+    rig: &mut R,
     mount: &MountConfig,
 ) -> anyhow::Result<Isometry3<f64>> {
     let (_, world_from_base) = world_from_base(config);
-    let arm_pose = |arm: &str, flange: bool| -> anyhow::Result<Isometry3<f64>> {
-        let mut a = cell.sim().arm(arm)?;
-        let mut js = vec![
-            JointState {
-                stamp: Timestamp::ZERO,
-                position: 0.0,
-                velocity: 0.0,
-                effort: 0.0,
-            };
-            a.dof()
-        ];
-        a.joint_states(&mut js)?;
-        let q: Vec<f64> = js.iter().map(|j| j.position).collect();
-        let model = a.model();
-        let base_from_tool = model.forward(&q)?;
-        // The arm's own base may differ from the robot base frame.
-        let world_from_arm = config
+    let mut arm_pose = |arm: &str, flange: bool| -> anyhow::Result<Isometry3<f64>> {
+        let c = config
             .arm
             .iter()
-            .find(|c| c.get_ref().name.get_ref() == arm)
-            .map_or(Isometry3::identity(), |c| {
-                c.get_ref().world_from_base.get_ref().to_isometry()
-            });
+            .map(|c| c.get_ref())
+            .find(|c| c.name.get_ref() == arm)
+            .with_context(|| format!("no arm `{arm}` to mount the sensor on"))?;
+        let model = c.chain().map_err(|e| config.locate(e))?;
+        let q = rig.joint_positions(arm)?;
+        let base_from_tool = model.forward(&q)?;
+        // The arm's own base may differ from the robot base frame.
+        let world_from_arm = c.world_from_base.get_ref().to_isometry();
         let tool = world_from_base.inverse() * world_from_arm * base_from_tool;
         Ok(if flange {
             tool * model.flange_from_tool().inverse()
@@ -388,25 +685,35 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             return Ok(ExitCode::from(2));
         }
     };
-    if config.has_real_backends() {
-        let _ = writeln!(
-            std::io::stderr(),
-            "error: {}: only a simulated cell can be measured today",
-            args.config.display()
-        );
-        return Ok(ExitCode::from(2));
-    }
-    let cell = match crate::cell::build_sim(&config) {
-        Ok(c) => c,
-        Err(e) => {
-            let _ = writeln!(std::io::stderr(), "error: {e}");
-            return Ok(ExitCode::from(2));
+    let real_cell = config.has_real_backends();
+    let sensor_name = args.sensor.as_deref();
+    let r = if real_cell {
+        let cell = match real::open(&config) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = writeln!(std::io::stderr(), "error: {e}");
+                return Ok(ExitCode::from(2));
+            }
+        };
+        let mut rig = RealRig::new(&config, cell);
+        if args.aim {
+            aim_and_measure_pipe_with(&config, &mut rig, sensor_name)?
+        } else {
+            measure_pipe_with(&config, &mut rig, sensor_name)?
         }
-    };
-    let r = if args.aim {
-        aim_and_measure_pipe(&config, &cell, args.sensor.as_deref())?
     } else {
-        measure_pipe(&config, &cell, args.sensor.as_deref())?
+        let cell = match crate::cell::build_sim(&config) {
+            Ok(c) => c,
+            Err(e) => {
+                let _ = writeln!(std::io::stderr(), "error: {e}");
+                return Ok(ExitCode::from(2));
+            }
+        };
+        if args.aim {
+            aim_and_measure_pipe(&config, &cell, sensor_name)?
+        } else {
+            measure_pipe(&config, &cell, sensor_name)?
+        }
     };
     let PipeMeasurement {
         measurement: m,
@@ -476,8 +783,8 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             "points_triangulated": m.points.len(),
             "detections": detections.len(),
             "normalized_rms": m.diagnostics.normalized_rms,
-            "chain_error_m": chain_error.0,
-            "chain_error_rad": chain_error.1,
+            "chain_error_m": chain_error.map(|c| c.0),
+            "chain_error_rad": chain_error.map(|c| c.1),
             "configured": configured_json,
             "located_by": located_by.as_str(),
             "views_scanned": views_scanned,
@@ -504,10 +811,11 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
         writeln!(o, "frame: {frame_name}")?;
         writeln!(
             o,
-            "located by  {}: {} view(s), {:.3} s simulated; model from {} view(s)",
+            "located by  {}: {} view(s), {:.3} s {}; model from {} view(s)",
             located_by.as_str(),
             views_scanned,
             locate_seconds,
+            if real_cell { "wall time" } else { "simulated" },
             m.views
         )?;
         writeln!(o, "radius      {:.5} m ± {:.5} m", m.radius, m.radius_sigma)?;
@@ -539,11 +847,12 @@ pub fn run(args: &MeasureArgs) -> anyhow::Result<ExitCode> {
             m.extent,
             m.diagnostics.normalized_rms
         )?;
-        writeln!(
-            o,
-            "chain       base_from_cam vs simulator: {:.2e} m, {:.2e} rad (encoder quantisation)",
-            chain_error.0, chain_error.1
-        )?;
+        if let Some((m, rad)) = chain_error {
+            writeln!(
+                o,
+                "chain       base_from_cam vs simulator: {m:.2e} m, {rad:.2e} rad (encoder quantisation)",
+            )?;
+        }
         writeln!(o, "grid image: {}", grid_path.display())?;
         writeln!(o, "range image: {}", range_path.display())?;
         writeln!(o, "range map: {}", csv_path.display())?;
@@ -576,8 +885,9 @@ pub struct PipeMeasurement {
     pub depth_range: (f64, f64),
     /// The predicted depth of the visible nominal pipe surface, m.
     pub predicted_depth: (f64, f64),
-    /// `base_from_cam` against the simulator's optical pose: (m, rad).
-    pub chain_error: (f64, f64),
+    /// `base_from_cam` against the simulator's optical pose: (m, rad);
+    /// `None` on a real cell (no ground truth).
+    pub chain_error: Option<(f64, f64)>,
     /// The frame measured.
     pub frame: OwnedFrame,
     /// The camera's intrinsics.
@@ -633,18 +943,31 @@ impl Locate {
 }
 
 /// Runs the measurement `hotcell measure --aim` does on the simulated
-/// `cell` built from `config`: chooses the sensor (`sensor_name`, or the
-/// one whose range fits the config's nominal pipe best), aims its pan/tilt
-/// unit at the config's nominal pipe (stepping the simulator until it
-/// settles), grabs a frame with the projector on and measures the cylinder
-/// through the base-frame chain.
+/// `cell` built from `config` ([`aim_and_measure_pipe_with`] on its
+/// [`SimRig`]).
+///
+/// # Errors
+/// As [`aim_and_measure_pipe_with`].
+pub fn aim_and_measure_pipe(
+    config: &CellConfig,
+    cell: &SimCellHandle,
+    sensor_name: Option<&str>,
+) -> anyhow::Result<PipeMeasurement> {
+    aim_and_measure_pipe_with(config, &mut SimRig::new(cell), sensor_name)
+}
+
+/// The measurement `hotcell measure --aim` does, on the devices of `rig`:
+/// chooses the sensor (`sensor_name`, or the one whose range fits the
+/// config's nominal pipe best), aims its pan/tilt unit at the config's
+/// nominal pipe (waiting until it settles), grabs a frame with the
+/// projector on and measures the cylinder through the base-frame chain.
 ///
 /// # Errors
 /// No pipe or sensor in the config, no sensor seeing the pipe, a device
 /// error, or the perception chain's refusal (with the plan's figures).
-pub fn aim_and_measure_pipe(
+pub fn aim_and_measure_pipe_with<R: MeasureRig + ?Sized>(
     config: &CellConfig,
-    cell: &SimCellHandle,
+    rig: &mut R,
     sensor_name: Option<&str>,
 ) -> anyhow::Result<PipeMeasurement> {
     let pipe = find_pipe(config)?;
@@ -654,20 +977,20 @@ pub fn aim_and_measure_pipe(
         radius: pipe.radius,
         base_from_pipe: world_from_base.inverse() * pipe.world_from_pipe,
     };
-    aim_and_measure(config, cell, sensor_name, pipe, Some(configured))
+    aim_and_measure(config, rig, sensor_name, pipe, Some(configured))
 }
 
 /// Aims a sensor at `pipe` (the config's nominal one, or the one a scan
-/// located) and measures: the body of [`aim_and_measure_pipe`].
-fn aim_and_measure(
+/// located) and measures: the body of [`aim_and_measure_pipe_with`].
+#[allow(clippy::too_many_lines)]
+fn aim_and_measure<R: MeasureRig + ?Sized>(
     config: &CellConfig,
-    cell: &SimCellHandle,
+    rig: &mut R,
     sensor_name: Option<&str>,
     pipe: Pipe,
     configured: Option<ConfiguredPipe>,
 ) -> anyhow::Result<PipeMeasurement> {
-    let sim = cell.sim();
-    let started = sim.now();
+    let started = rig.now();
     let (frame_name, world_from_base) = world_from_base(config);
     let base_from_pipe = world_from_base.inverse() * pipe.world_from_pipe;
     let all = sensors(config);
@@ -691,16 +1014,15 @@ fn aim_and_measure(
     };
     let mut best: Option<(&Sensor, Plan, Isometry3<f64>)> = None;
     for s in candidates {
-        let mount = base_from_mount(config, cell, &s.mount)?;
-        let pt = sim.pan_tilt(&s.unit)?;
-        let proj = sim.projector(&s.projector)?;
+        let mount = base_from_mount(config, rig, &s.mount)?;
+        let d = rig.sensor(&s.unit, &s.camera, &s.projector)?;
         let p = plan(
             s,
             &mount,
             &base_from_pipe,
             &pipe,
-            proj.pattern(),
-            &pt.limits(),
+            d.projector.pattern(),
+            &d.pan_tilt.limits(),
         );
         let better = best.as_ref().is_none_or(|(_, b, _)| {
             (p.spread.min(1.0), -(p.dots_on_pipe as f64))
@@ -718,12 +1040,12 @@ fn aim_and_measure(
     };
 
     // Aim, wait for the unit, grab a frame with the projector on.
-    let mut pt = sim.pan_tilt(&sensor.unit)?;
-    pt.move_to(plan.aim)?;
-    let mut state = pt.state()?;
+    let d = rig.sensor(&sensor.unit, &sensor.camera, &sensor.projector)?;
+    d.pan_tilt.move_to(plan.aim)?;
+    let mut state = d.pan_tilt.state()?;
     for _ in 0..500 {
-        sim.step(Duration::from_millis(10));
-        state = pt.state()?;
+        d.pacer.wait(Duration::from_millis(10));
+        state = d.pan_tilt.state()?;
         let settled = (state.position.pan - plan.aim.pan).abs() < 2e-3
             && (state.position.tilt - plan.aim.tilt).abs() < 2e-3
             && state.velocity.pan.abs() + state.velocity.tilt.abs() < 1e-6;
@@ -731,15 +1053,15 @@ fn aim_and_measure(
             break;
         }
     }
-    let mut proj = sim.projector(&sensor.projector)?;
-    proj.set_enabled(true)?;
-    let pattern = proj.pattern().clone();
-    let mut cam = sim.camera(&sensor.camera)?;
-    sim.step(Duration::from_millis(40));
-    let k = cam.intrinsics();
-    let frame = cam.capture()?.to_owned_frame();
-    proj.set_enabled(false)?;
-    let state = pt.state().map_or(state, |s| s);
+    d.projector.set_enabled(true)?;
+    let pattern = d.projector.pattern().clone();
+    d.pacer.wait(Duration::from_millis(40));
+    let k = d.camera.intrinsics();
+    let frame = d.camera.capture().map(|f| f.to_owned_frame());
+    let off = d.projector.set_enabled(false);
+    let frame = frame?;
+    off?;
+    let state = d.pan_tilt.state().map_or(state, |s| s);
 
     // B1toC1 through the kinematic chain, from the measured angles, with
     // the encoders' quantisation as its uncertainty.
@@ -747,11 +1069,7 @@ fn aim_and_measure(
     let base_from_cam = geometry.base_from_cam(state.position);
     let chain = geometry.chain_covariance(state.position);
     let cam_from_projector = sensor.head_from_cam.inverse() * sensor.head_from_projector;
-    let chain_error = {
-        let truth = world_from_base.inverse() * sim.optical_pose(&sensor.camera)?;
-        let d = truth.inverse() * base_from_cam;
-        (d.translation.vector.norm(), d.rotation.angle())
-    };
+    let chain_error = chain_error(rig, &world_from_base, &sensor.camera, &base_from_cam)?;
 
     let mut pc = PerceptionConfig::default();
     pc.correspond.depth_range = plan.depth_range;
@@ -796,7 +1114,7 @@ fn aim_and_measure(
         configured,
         located_by: Locate::Aim,
         views_scanned: 1,
-        locate_seconds: sim.now().saturating_since(started).as_secs_f64(),
+        locate_seconds: rig.now().saturating_since(started).as_secs_f64(),
         scan_views: Vec::new(),
         frame_points: usize::MAX,
     })
@@ -827,23 +1145,36 @@ pub fn scan_config(config: &CellConfig) -> InspectionConfig {
 }
 
 /// Runs the measurement `hotcell measure` does on the simulated `cell`
-/// built from `config`, without the config's pipe pose: inspection
-/// ([`Scanner::inspect`], parameters from [`scan_config`]) with the sensor
-/// `sensor_name` (or `[inspection] sensor`), or each sensor in turn
-/// (world-mounted first) until one finds a cylinder of the scan's radius
-/// range; the simulator is stepped in lockstep ([`SimPacer`]).
+/// built from `config` ([`measure_pipe_with`] on its [`SimRig`]: the
+/// simulator stepped in lockstep by [`SimPacer`]).
 ///
 /// # Errors
-/// No sensor in the config, an unknown sensor, no pipe found by any
-/// sensor (the views scanned by each), a device error, or a refused
-/// inspection configuration.
+/// As [`measure_pipe_with`].
 pub fn measure_pipe(
     config: &CellConfig,
     cell: &SimCellHandle,
     sensor_name: Option<&str>,
 ) -> anyhow::Result<PipeMeasurement> {
-    let sim = cell.sim();
-    let started = sim.now();
+    measure_pipe_with(config, &mut SimRig::new(cell), sensor_name)
+}
+
+/// The measurement `hotcell measure` does, on the devices of `rig`,
+/// without the config's pipe pose: inspection ([`Scanner::inspect`],
+/// parameters from [`scan_config`]) with the sensor `sensor_name` (or
+/// `[inspection] sensor`), or each sensor in turn (world-mounted first)
+/// until one finds a cylinder of the scan's radius range; time advances
+/// through the rig's pacer.
+///
+/// # Errors
+/// No sensor in the config, an unknown sensor, no pipe found by any
+/// sensor (the views scanned by each), a device error, or a refused
+/// inspection configuration.
+pub fn measure_pipe_with<R: MeasureRig + ?Sized>(
+    config: &CellConfig,
+    rig: &mut R,
+    sensor_name: Option<&str>,
+) -> anyhow::Result<PipeMeasurement> {
+    let started = rig.now();
     let (frame_name, world_from_base) = world_from_base(config);
     let configured = find_pipe(config).ok().map(|p| ConfiguredPipe {
         name: p.name,
@@ -878,13 +1209,10 @@ pub fn measure_pipe(
     let mut views = 0;
     let mut misses = Vec::new();
     for sensor in candidates {
-        let geometry = sensor.geometry(base_from_mount(config, cell, &sensor.mount)?);
-        let mut pt = sim.pan_tilt(&sensor.unit)?;
-        let mut cam = sim.camera(&sensor.camera)?;
-        let mut proj = sim.projector(&sensor.projector)?;
-        let mut pacer = SimPacer::new(sim);
+        let geometry = sensor.geometry(base_from_mount(config, rig, &sensor.mount)?);
+        let d = rig.sensor(&sensor.unit, &sensor.camera, &sensor.projector)?;
         let mut scanner = Scanner::new(inspection)?;
-        let i = match scanner.inspect(&geometry, &mut pt, &mut cam, &mut proj, &mut pacer) {
+        let i = match scanner.inspect(&geometry, d.pan_tilt, d.camera, d.projector, d.pacer) {
             Ok(i) => i,
             Err(InspectionError::NotFound { views: v, .. }) => {
                 views += v;
@@ -896,11 +1224,7 @@ pub fn measure_pipe(
             }
         };
         views += i.views.len();
-        let chain_error = {
-            let truth = world_from_base.inverse() * sim.optical_pose(&sensor.camera)?;
-            let d = truth.inverse() * i.base_from_cam;
-            (d.translation.vector.norm(), d.rotation.angle())
-        };
+        let chain_error = chain_error(rig, &world_from_base, &sensor.camera, &i.base_from_cam)?;
         return Ok(PipeMeasurement {
             measurement: i.measurement,
             frame_name,
@@ -919,7 +1243,7 @@ pub fn measure_pipe(
             configured,
             located_by: Locate::Scan,
             views_scanned: views,
-            locate_seconds: sim.now().saturating_since(started).as_secs_f64(),
+            locate_seconds: rig.now().saturating_since(started).as_secs_f64(),
             scan_views: i.views,
             frame_points: i.frame_points,
         });
@@ -1065,4 +1389,71 @@ fn write_csv(m: &CylinderMeasurement, path: &Path) -> anyhow::Result<()> {
         ));
     }
     std::fs::write(path, s).with_context(|| format!("writing {}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+
+    /// Every sensor's chain `base_from_cam` — a world mount from the config,
+    /// an arm mount from the arm's measured joints through the config's
+    /// chain (as over iceoryx2) — is the simulator's optical pose of its
+    /// camera to within the encoders' quantisation, at the start pose and
+    /// after the arm and the units moved.
+    #[test]
+    fn the_chain_of_every_sensor_matches_the_simulators_camera_pose() {
+        let config =
+            config::load(concat!(env!("CARGO_MANIFEST_DIR"), "/config/sim-cell.toml")).unwrap();
+        let cell = crate::cell::build_sim(&config).unwrap();
+        let sim = cell.sim().clone();
+        let (_, world_from_base) = world_from_base(&config);
+        let all = sensors(&config);
+        assert_eq!(all.len(), 3, "sl-base, sl-wrist, sl-tool");
+        assert!(
+            all.iter()
+                .any(|s| matches!(s.mount, MountConfig::ArmFlange { .. }))
+                && all
+                    .iter()
+                    .any(|s| matches!(s.mount, MountConfig::ArmTool { .. })),
+            "arm-mounted sensors are checked too"
+        );
+        let mut rig = SimRig::new(&cell);
+        let mut arm = sim.arm("arm").unwrap();
+        arm.enable().unwrap();
+        for pose in 0..2 {
+            if pose == 1 {
+                use hotcell_hal::servo::ArmPosition as _;
+                arm.command_positions(&[0.2, -1.4, 1.2, -1.2, -1.4, 0.3])
+                    .unwrap();
+                for s in &all {
+                    let d = rig.sensor(&s.unit, &s.camera, &s.projector).unwrap();
+                    d.pan_tilt.move_to(PanTiltPair::new(0.3, -0.2)).unwrap();
+                }
+                sim.step(Duration::from_secs(3));
+            }
+            for s in &all {
+                let mount = base_from_mount(&config, &mut rig, &s.mount).unwrap();
+                let angles = rig
+                    .sensor(&s.unit, &s.camera, &s.projector)
+                    .unwrap()
+                    .pan_tilt
+                    .state()
+                    .unwrap()
+                    .position;
+                let base_from_cam = s.geometry(mount).base_from_cam(angles);
+                let (m, rad) = chain_error(&rig, &world_from_base, &s.camera, &base_from_cam)
+                    .unwrap()
+                    .unwrap();
+                // Half a count on each axis, at most ~0.2 m from the axes.
+                let count = s.angle_sigma.pan * 12f64.sqrt();
+                assert!(
+                    rad <= count && m <= 0.2 * count,
+                    "{} at pose {pose}: {m:e} m, {rad:e} rad (a count is {count:e} rad)",
+                    s.name
+                );
+            }
+        }
+    }
 }

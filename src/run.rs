@@ -5,14 +5,14 @@
 //! real time, or a cell with real backends (`hotcell::cell::real::open`,
 //! below) — in an absolute-deadline loop at the config's `physics_step`
 //! (1 kHz for the reference cell), and every cycle:
-//! publishes every arm's joint states, every force sample, the cobot's
+//! publishes every arm's joint states (and its tool pose), every force sample, the cobot's
 //! wheel states, every pan/tilt unit's and projector's state; reads the
 //! controller's heartbeat; runs the safety
 //! supervisor; applies the armed controller's commands through the limit
 //! decorators; publishes the safety state (and every 10 cycles the loop
 //! statistics); takes the armed controller's tare, pan/tilt, projector and
-//! grab requests and answers each at once (a grab's frame is written into a
-//! loaned image sample). The service names and message layouts are those of
+//! grab requests and answers each at once, or in the cycle its driver has
+//! done it (a grab's frame is written into a loaned image sample). The service names and message layouts are those of
 //! `hotcell_runtime::ipc` (see `runtime/README.md`). Nothing in the loop
 //! blocks on I/O: a grab is submitted to the camera's driver task and its
 //! frame published in the cycle it is there (given up on after 1 s); only
@@ -42,14 +42,26 @@
 //! - `--lockstep` and `--sim-control` are refused (exit 2): they need the
 //!   simulator's clock and fault table;
 //! - the cell clock is the drivers' `MonotonicClock` (a mixed cell's
-//!   simulated part is stepped in wall time); the simulated tool pose is
-//!   not published;
+//!   simulated part is stepped in wall time); the simulated tool pose
+//!   (`<arm>/sim_tool_pose`) is not published — the measured one
+//!   (`<arm>/tool_pose`, the forward kinematics of each joint states
+//!   message) is, as on a simulated cell;
 //! - a `can-buses` thread runs every CAN bus' cycle at its SYNC period and
 //!   reports each network emergency (EMCY, lost heartbeat, reboot) as
 //!   `driver-dead` of the node's device;
-//! - the safe-state and arming phases wait up to 2 × `SDO_TIMEOUT` for the
-//!   drives' state machines, and the default `--driver-deadline` covers one
-//!   SDO exchange (a drive's mode change) plus two cycles.
+//! - the loop never waits on the drives' state machines: arming submits
+//!   each arm's enable to its driver task and the cell is *arming*
+//!   (`SAFETY_ARMING`, nothing commanded) until every enable has returned,
+//!   then armed; an enable that fails trips the cell naming the arm, one
+//!   not done within 2 × `SDO_TIMEOUT` is `driver-late`, and one under way
+//!   when the cell trips quick-stops the drives as it returns. The safe
+//!   state's orders are confirmed up to half a period and followed in the
+//!   next cycles (reported when they fail, or are not confirmed within
+//!   2 × `SDO_TIMEOUT`); a projector switch, a pan/tilt command or a tare
+//!   its driver has not done within half a period is acknowledged in the
+//!   cycle it is. The
+//!   default `--driver-deadline` covers one SDO exchange (a drive's mode
+//!   change) plus two cycles.
 //!
 //! On a trip the failing devices' error chains are printed on stderr.
 
@@ -80,6 +92,7 @@ use hotcell_hal::projector::Projector;
 use hotcell_hal::servo::{Arm, ArmPosition, ArmVelocity, JointLimits, JointState};
 use hotcell_hal::wheel::{SteeredWheel, SteeringLimits};
 use hotcell_hal::{Clock as _, ErrorKind, MonotonicClock, Timestamp};
+use hotcell_kinematics::chain::SerialChain;
 use hotcell_runtime::driver_task::{DriverTask, Poll};
 use hotcell_runtime::ipc::{
     self, ARM_MODE_POSITION, ARM_MODE_VELOCITY, ArmCommandMsg, COMMAND_APPLIED, COMMAND_FAILED,
@@ -87,10 +100,11 @@ use hotcell_runtime::ipc::{
     CONTROL_INJECT_FAULT, CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, CameraGrabMsg,
     CobotCommandMsg, CycleDoneMsg, ESTOP_ENGAGE, ESTOP_RESET, EStopMsg, FAULT_DEVICE,
     FAULT_DISCONNECT, FAULT_NAN, FAULT_STUCK, FAULT_TIMEOUT, ForceSampleMsg, ForceTareMsg,
-    HeartbeatMsg, ImageHeaderMsg, ImagePub, Ipc, JointStatesMsg, LoopStatsMsg, MAX_WHEELS, Message,
-    PANTILT_HALT, PANTILT_MOVE_BY, PANTILT_MOVE_TO, PanTiltCommandMsg, PanTiltStateMsg,
-    ProjectorCommandMsg, ProjectorStateMsg, Pub, SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg,
-    SimControlMsg, SimToolPoseMsg, Sub, WheelStatesMsg,
+    HeartbeatMsg, ImageHeaderMsg, ImagePub, Ipc, JointStatesMsg, LOOP_FREE_RUNNING, LOOP_LOCKSTEP,
+    LoopStatsMsg, MAX_WHEELS, Message, PANTILT_HALT, PANTILT_MOVE_BY, PANTILT_MOVE_TO,
+    PanTiltCommandMsg, PanTiltStateMsg, ProjectorCommandMsg, ProjectorStateMsg, Pub, SAFETY_ARMED,
+    SAFETY_ARMING, SAFETY_SAFE, SafetyStateMsg, SimControlMsg, SimToolPoseMsg, Sub, ToolPoseMsg,
+    WheelStatesMsg,
 };
 use hotcell_runtime::periodic::{MonotonicLoopClock, Periodic};
 use hotcell_runtime::record::{BackgroundRecorder, Recorder, Topic};
@@ -100,6 +114,7 @@ use hotcell_runtime::supervisor::{
     CycleInput, Fault, Heartbeat, SafeReason, SafetyState, Supervisor, SupervisorConfig, Transition,
 };
 use hotcell_sim::{FaultKind, FaultSpec, OperatorIntent, SimEStopInput};
+use nalgebra::Isometry3;
 
 /// Exit code for a config that does not load or assemble.
 const BAD_CONFIG: u8 = 2;
@@ -130,8 +145,26 @@ pub(crate) struct RunArgs {
     duration: Option<f64>,
     /// Record every device sample, command, control request and safety
     /// transition to this MCAP file (log time: the cell clock).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "record_dir")]
     record: Option<PathBuf>,
+    /// Record every run into this directory instead, one file per run
+    /// named by the cell and its start time (UTC):
+    /// `DIR/<cell>-YYYYmmddTHHMMSSZ.mcap` (the deployed unit records so).
+    #[arg(long, value_name = "DIR")]
+    record_dir: Option<PathBuf>,
+    /// With --record-dir: keep the newest N recordings of this cell there,
+    /// deleting older ones when a run starts (0: keep all).
+    #[arg(long, default_value_t = 50, value_name = "N")]
+    record_keep: usize,
+    /// The recording's chunk compression: `zstd` or `none`.
+    #[arg(long, default_value_t = hotcell_runtime::record::Compression::Zstd, value_name = "C")]
+    record_compression: hotcell_runtime::record::Compression,
+    /// Do not record (overrides --record and --record-dir).
+    #[arg(long)]
+    no_record: bool,
+    /// The simulated cell's seed (default: the config's).
+    #[arg(long)]
+    seed: Option<u64>,
     /// Honour `daemon/sim_control` requests (fault injection, the
     /// simulated operator's push): for tests of the simulated cell only.
     #[arg(long)]
@@ -231,12 +264,48 @@ struct PanTiltPort {
     task: PanTiltTask,
     state_pub: Pub<PanTiltStateMsg>,
     command_sub: Sub<PanTiltCommandMsg>,
-    /// The last command taken: sequence and outcome.
-    acked: (u64, u32),
+    /// The last command taken: (controller id, sequence) and outcome.
+    acked: ((u64, u64), u32),
     /// A command its driver was too busy to take (taken next cycle).
     held: Option<PanTiltCommandMsg>,
     name: usize,
     topics: Option<(Topic, Topic)>,
+    /// A command its driver had not done within the reply wait (a serial
+    /// unit's exchange): its reply is taken in a later cycle, and
+    /// acknowledged then.
+    in_flight: Option<(PanTiltCommandMsg, Instant)>,
+}
+
+impl PanTiltPort {
+    /// Acknowledges `cmd` with its driver's reply: the state after it is
+    /// published (`command_sequence`, `command_error`); a failed driver is
+    /// marked.
+    fn answer(&mut self, cmd: &PanTiltCommandMsg, reply: Poll<Outcome>, o: SwitchOut<'_>) {
+        match reply {
+            Poll::Ready(Ok(Reply::Commanded(applied, st))) => {
+                if !applied {
+                    *o.refused += 1;
+                }
+                self.acked = (
+                    (cmd.controller_id, cmd.sequence),
+                    if applied {
+                        COMMAND_APPLIED
+                    } else {
+                        COMMAND_FAILED
+                    },
+                );
+                if let Some(st) = st {
+                    let m = PanTiltStateMsg::new(o.cycle, &st, self.acked.0, self.acked.1);
+                    rec(o.rec, self.topics.map(|t| t.0), o.now_ns, &m);
+                    if self.state_pub.publish(m).is_err() {
+                        *o.ipc_errors += 1;
+                    }
+                }
+            }
+            Poll::Ready(Err((kind, e))) => mark(o.faults, o.details, kind, self.name, e),
+            _ => {}
+        }
+    }
 }
 
 /// A projector's services (its task is in `Daemon::projectors`, same
@@ -244,9 +313,60 @@ struct PanTiltPort {
 struct ProjectorIo {
     state_pub: Pub<ProjectorStateMsg>,
     command_sub: Sub<ProjectorCommandMsg>,
-    acked: (u64, u32),
+    acked: ((u64, u64), u32),
     held: Option<ProjectorCommandMsg>,
     topics: Option<(Topic, Topic)>,
+    /// A switch its driver had not done within the reply wait (a CiA 401
+    /// node's output written over the bus): its reply is taken in a later
+    /// cycle, and acknowledged then.
+    in_flight: Option<(ProjectorCommandMsg, Instant)>,
+}
+
+/// Where the answer to a projector switch or a pan/tilt command goes.
+struct SwitchOut<'a> {
+    rec: &'a mut Option<BackgroundRecorder>,
+    faults: &'a mut Vec<FaultMark>,
+    details: &'a mut [Option<String>],
+    refused: &'a mut u64,
+    ipc_errors: &'a mut u64,
+    cycle: u64,
+    now_ns: u64,
+}
+
+impl ProjectorIo {
+    /// Acknowledges `cmd` with its driver's reply: the state after it is
+    /// published (`command_sequence`, `command_error`); a failed driver is
+    /// marked.
+    fn answer(
+        &mut self,
+        name: usize,
+        cmd: &ProjectorCommandMsg,
+        reply: Poll<Outcome>,
+        o: SwitchOut<'_>,
+    ) {
+        match reply {
+            Poll::Ready(Ok(Reply::Switched(applied, now))) => {
+                if !applied {
+                    *o.refused += 1;
+                }
+                self.acked = (
+                    (cmd.controller_id, cmd.sequence),
+                    if applied {
+                        COMMAND_APPLIED
+                    } else {
+                        COMMAND_FAILED
+                    },
+                );
+                let m = ProjectorStateMsg::new(o.cycle, o.now_ns, now, self.acked.0, self.acked.1);
+                rec(o.rec, self.topics.map(|t| t.0), o.now_ns, &m);
+                if self.state_pub.publish(m).is_err() {
+                    *o.ipc_errors += 1;
+                }
+            }
+            Poll::Ready(Err((kind, e))) => mark(o.faults, o.details, kind, name, e),
+            _ => {}
+        }
+    }
 }
 
 /// A camera: grabbed on request (`<camera>/grab`), the frame published on
@@ -266,10 +386,136 @@ struct CameraPort {
 struct ArmPort {
     task: ArmTask,
     dof: usize,
+    /// `<arm>/tool_pose`, from the measured joints.
+    tool: ToolPose,
     states_pub: Pub<JointStatesMsg>,
     command_sub: Sub<ArmCommandMsg>,
     name: usize,
     topics: Option<(Topic, Topic)>,
+    /// Its drives being enabled (the cell arming), off the loop.
+    enabling: Option<Enabling>,
+}
+
+/// An arm's tool pose service: the forward kinematics of each joint states
+/// message through the arm's model, published with it.
+struct ToolPose {
+    publisher: Pub<ToolPoseMsg>,
+    /// The arm's chain (`base_from_tool`).
+    model: SerialChain,
+    /// Where the config places its base.
+    world_from_base: Isometry3<f64>,
+}
+
+impl ToolPose {
+    /// Publishes `world_from_tool` at the measured `states` (nothing for
+    /// joints the model does not take: non-finite, or too few).
+    fn publish(&self, cycle: u64, states: &[JointState]) -> bool {
+        let q: Vec<f64> = states.iter().map(|s| s.position).collect();
+        let Ok(base_from_tool) = self.model.forward(&q) else {
+            return true;
+        };
+        let pose = self.world_from_base * base_from_tool;
+        let t = pose.translation.vector;
+        let r = pose.rotation.coords;
+        let stamp = states.first().map_or(0, |s| s.stamp.as_nanos());
+        self.publisher
+            .publish(ToolPoseMsg::new(
+                cycle,
+                stamp,
+                [t.x, t.y, t.z],
+                [r.x, r.y, r.z, r.w],
+            ))
+            .is_ok()
+    }
+}
+
+/// An arm's enable in progress: the job runs on the arm's driver task
+/// (a CiA 402 drive's enable takes several bus cycles per joint) while
+/// the loop keeps its period, taking the reply in the cycle it is there.
+struct Enabling {
+    /// When it was asked for: given up on (driver-late) after the
+    /// transition wait.
+    since: Instant,
+    /// The cycle it was asked for.
+    cycle: u64,
+    /// The job was taken by the driver (a driver still busy with the
+    /// cycle's read gets it in a later cycle).
+    submitted: bool,
+    /// Set when the cell went safe meanwhile: the job quick-stops the
+    /// drives when its enable returns (and the loop quick-stops them again
+    /// when it takes the reply).
+    cancel: Arc<AtomicBool>,
+    /// The enable failed: why (the cell goes safe for it).
+    failed: Option<String>,
+}
+
+impl Enabling {
+    fn cancelled(&self) -> bool {
+        self.cancel.load(Ordering::Acquire)
+    }
+}
+
+/// A device the safe state gives an order to (its index in its ports).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SafeTarget {
+    /// Quick stop.
+    Arm(usize),
+    /// φ = 0.
+    Wheel(usize),
+    /// Stop.
+    Cylinder,
+    /// Off.
+    Projector(usize),
+    /// Halt.
+    PanTilt(usize),
+}
+
+/// A safe-state order not confirmed yet.
+#[derive(Debug, Clone, Copy)]
+struct SafeOrder {
+    /// The device's name index.
+    name: usize,
+    target: SafeTarget,
+    /// Its driver took it (one busy with the cycle's read takes it in a
+    /// later cycle).
+    submitted: bool,
+    since: Instant,
+}
+
+/// Reports the outcome of a safe-state order (nothing when it was done).
+fn report_order(device: &str, reply: Poll<Outcome>, out: &mut impl std::io::Write) {
+    match reply {
+        Poll::Ready(Ok(_)) | Poll::Idle => {}
+        Poll::Ready(Err((_, e))) => err(out, format_args!("safe state: `{device}`: {e}")),
+        Poll::Dead | Poll::Pending => err(
+            out,
+            format_args!("safe state: the driver of `{device}` did not take the order"),
+        ),
+    }
+}
+
+/// Submits an arm's enable: a quick-stopped drive is brought back through
+/// disable (it is at rest) and enable (holding where it is); when the
+/// cell went safe meanwhile (`cancel`), the drives are quick-stopped once
+/// the enable returns.
+// The arm's error (its backend's, in the limit decorator's) is made only
+// on failure; not worth boxing.
+#[allow(clippy::result_large_err)]
+fn submit_enable(task: &mut ArmTask, cycle: u64, cancel: &Arc<AtomicBool>) -> bool {
+    let cancel = Arc::clone(cancel);
+    task.submit(cycle, move |d| {
+        let r = d.disable().and_then(|()| {
+            if cancel.load(Ordering::Acquire) {
+                Ok(())
+            } else {
+                d.enable()
+            }
+        });
+        if cancel.load(Ordering::Acquire) {
+            let _ = d.quick_stop();
+        }
+        r.map(|()| Reply::Done).map_err(|e| fail(&e))
+    })
 }
 
 struct ForcePort {
@@ -279,6 +525,12 @@ struct ForcePort {
     tare_sub: Sub<ForceTareMsg>,
     /// Tares applied (published in every sample).
     tares: u32,
+    /// A tare asked for that its driver, still busy with the cycle's
+    /// read, takes in the next cycle.
+    tare_held: bool,
+    /// A tare its driver had not done within the reply wait: taken (and
+    /// its sample published) in a later cycle.
+    tare_in_flight: Option<Instant>,
     name: usize,
     topic: Option<Topic>,
     tare_topic: Option<Topic>,
@@ -600,6 +852,8 @@ struct Daemon {
     cycle_done_sub: Option<Sub<CycleDoneMsg>>,
     /// `<arm>/sim_tool_pose` per arm (ground truth), with `--sim-control`.
     tool_poses: Vec<(usize, Pub<SimToolPoseMsg>)>,
+    /// The safe state's orders not confirmed yet.
+    safe_orders: Vec<SafeOrder>,
 }
 
 /// Queues `msg` on `topic` when recording (never blocks).
@@ -677,6 +931,42 @@ fn mark(
     }
 }
 
+/// The errors of the devices that failed in a tripping cycle, as
+/// `` `device`: error `` joined by `; ` (the safety state's `error`, which
+/// `hotcell status` prints).
+fn trip_errors(faults: &[FaultMark], d: &Daemon) -> String {
+    let mut out = String::new();
+    let device = |m: &FaultMark| match *m {
+        FaultMark::Dead(i) | FaultMark::Stale(i) => Some(i),
+        FaultMark::Late(..) => None,
+    };
+    for (k, m) in faults.iter().enumerate() {
+        let Some(i) = device(m) else {
+            continue;
+        };
+        if faults[..k].iter().any(|p| device(p) == Some(i)) {
+            continue;
+        }
+        if let (Some(name), Some(Some(text))) = (d.names.get(i), d.details.get(i)) {
+            if !out.is_empty() {
+                out.push_str("; ");
+            }
+            out.push_str(&format!("`{name}`: {text}"));
+        }
+    }
+    out
+}
+
+/// What the loop statistics measure: lateness (free-running) or, in
+/// lockstep, the controller's wait per cycle.
+const fn loop_mode(d: &Daemon) -> u32 {
+    if d.cycle_done_sub.is_some() {
+        LOOP_LOCKSTEP
+    } else {
+        LOOP_FREE_RUNNING
+    }
+}
+
 fn err(out: &mut impl std::io::Write, what: std::fmt::Arguments<'_>) {
     let _ = writeln!(out, "hotcell run: {what}");
 }
@@ -723,15 +1013,22 @@ impl Daemon {
             let raw = cell.arm(&e.name)?;
             let limits = raw.joint_limits();
             let dof = raw.dof();
+            let model = raw.model().clone();
             let dev = Clamped::arm(raw, &limits)
                 .with_context(|| format!("limits of arm `{}`", e.name))?;
             arms.push(ArmPort {
                 task: DriverTask::spawn(&e.name, dev)?,
                 dof,
+                tool: ToolPose {
+                    publisher: ipc.publisher(&svc(&e.name, "tool_pose")?)?,
+                    model,
+                    world_from_base: Isometry3::identity(),
+                },
                 states_pub: ipc.publisher(&svc(&e.name, "joint_states")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
                 name: name_of(&e.name),
                 topics: topic(&svc(&e.name, "joint_states")?).zip(topic(&svc(&e.name, "command")?)),
+                enabling: None,
             });
         }
         let mut forces = Vec::new();
@@ -741,6 +1038,8 @@ impl Daemon {
                 wrench_pub: ipc.publisher(&svc(&e.name, "wrench")?)?,
                 tare_sub: ipc.subscriber(&svc(&e.name, "tare")?)?,
                 tares: 0,
+                tare_held: false,
+                tare_in_flight: None,
                 name: name_of(&e.name),
                 topic: topic(&svc(&e.name, "wrench")?),
                 tare_topic: topic(&svc(&e.name, "tare")?),
@@ -781,9 +1080,10 @@ impl Daemon {
             projector_io.push(ProjectorIo {
                 state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
-                acked: (0, COMMAND_APPLIED),
+                acked: ((0, 0), COMMAND_APPLIED),
                 held: None,
                 topics: topic(&svc(&e.name, "state")?).zip(topic(&svc(&e.name, "command")?)),
+                in_flight: None,
             });
         }
         let mut pan_tilts = Vec::new();
@@ -796,10 +1096,11 @@ impl Daemon {
                 task: DriverTask::spawn(&e.name, dev)?,
                 state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
-                acked: (0, COMMAND_APPLIED),
+                acked: ((0, 0), COMMAND_APPLIED),
                 held: None,
                 name: name_of(&e.name),
                 topics: topic(&svc(&e.name, "state")?).zip(topic(&svc(&e.name, "command")?)),
+                in_flight: None,
             });
         }
         let mut cameras = Vec::new();
@@ -865,6 +1166,7 @@ impl Daemon {
                 None
             },
             tool_poses,
+            safe_orders: Vec::new(),
             rec: recorder,
             now_ns: 0,
         })
@@ -873,8 +1175,11 @@ impl Daemon {
     /// Reads every device (each through its driver task) and publishes
     /// its sample; marks failures, dead and late drivers.
     fn sense(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
+        self.safe_orders(cycle);
+        self.enabling(cycle, faults);
+        let busy = self.busy();
         let deadline = Instant::now() + self.reply_wait;
-        for a in &mut self.arms {
+        for a in self.arms.iter_mut().filter(|a| !busy[a.name]) {
             let dof = a.dof;
             a.task.submit(cycle, move |d| {
                 let mut st = vec![
@@ -891,31 +1196,31 @@ impl Daemon {
                     .map_err(|e| fail(&e))
             });
         }
-        for f in &mut self.forces {
+        for f in self.forces.iter_mut().filter(|f| !busy[f.name]) {
             f.task
                 .submit(cycle, |d| d.read().map(Reply::Wrench).map_err(|e| fail(&e)));
         }
         if let Some(c) = &mut self.cobot {
-            for (_, w) in &mut c.wheels {
+            for (_, w) in c.wheels.iter_mut().filter(|(n, _)| !busy[*n]) {
                 w.submit(cycle, |d| d.state().map(Reply::Wheel).map_err(|e| fail(&e)));
             }
-            if let Some((_, cyl)) = &mut c.cylinder {
+            if let Some((_, cyl)) = c.cylinder.as_mut().filter(|(n, _)| !busy[*n]) {
                 cyl.submit(cycle, |d| {
                     d.state().map(Reply::Cylinder).map_err(|e| fail(&e))
                 });
             }
         }
-        for p in &mut self.pan_tilts {
+        for p in self.pan_tilts.iter_mut().filter(|p| !busy[p.name]) {
             p.task.submit(cycle, |d| {
                 d.state().map(Reply::PanTilt).map_err(|e| fail(&e))
             });
         }
-        for (_, p) in &mut self.projectors {
+        for (_, p) in self.projectors.iter_mut().filter(|(n, _)| !busy[*n]) {
             p.submit(cycle, |d| {
                 d.is_enabled().map(Reply::Enabled).map_err(|e| fail(&e))
             });
         }
-        for a in &mut self.arms {
+        for a in self.arms.iter_mut().filter(|a| !busy[a.name]) {
             match a.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::Joints(states))) => {
                     let m = JointStatesMsg::new(cycle, &states);
@@ -923,12 +1228,15 @@ impl Daemon {
                     if a.states_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
                     }
+                    if !a.tool.publish(cycle, &states) {
+                        self.ipc_errors += 1;
+                    }
                 }
                 Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, a.name, e),
                 _ => {}
             }
         }
-        for f in &mut self.forces {
+        for f in self.forces.iter_mut().filter(|f| !busy[f.name]) {
             match f.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::Wrench(s))) => {
                     let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
@@ -945,6 +1253,10 @@ impl Daemon {
             let mut m = WheelStatesMsg::empty(cycle);
             let mut complete = true;
             for (i, (name, w)) in c.wheels.iter_mut().enumerate() {
+                if busy[*name] {
+                    complete = false;
+                    continue;
+                }
                 match w.wait(deadline) {
                     Poll::Ready(Ok(Reply::Wheel(s))) => {
                         m.angle[i] = s.angle;
@@ -956,7 +1268,7 @@ impl Daemon {
                     _ => complete = false,
                 }
             }
-            if let Some((name, cyl)) = &mut c.cylinder {
+            if let Some((name, cyl)) = c.cylinder.as_mut().filter(|(n, _)| !busy[*n]) {
                 match cyl.wait(deadline) {
                     Poll::Ready(Ok(Reply::Cylinder(s))) => {
                         m.cylinder_angle = s.angle;
@@ -975,7 +1287,7 @@ impl Daemon {
                 }
             }
         }
-        for p in &mut self.pan_tilts {
+        for p in self.pan_tilts.iter_mut().filter(|p| !busy[p.name]) {
             match p.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::PanTilt(st))) => {
                     let m = PanTiltStateMsg::new(cycle, &st, p.acked.0, p.acked.1);
@@ -989,6 +1301,9 @@ impl Daemon {
             }
         }
         for ((name, p), io) in self.projectors.iter_mut().zip(&self.projector_io) {
+            if busy[*name] {
+                continue;
+            }
             match p.wait(deadline) {
                 Poll::Ready(Ok(Reply::Enabled(on))) => {
                     let m = ProjectorStateMsg::new(cycle, self.now_ns, on, io.acked.0, io.acked.1);
@@ -1016,7 +1331,7 @@ impl Daemon {
     fn tares(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
         let deadline = Instant::now() + self.reply_wait;
         for f in &mut self.forces {
-            let mut asked = false;
+            let mut asked = core::mem::take(&mut f.tare_held);
             loop {
                 match f.tare_sub.next() {
                     Ok(Some(m)) => {
@@ -1034,16 +1349,46 @@ impl Daemon {
                     }
                 }
             }
-            if !asked
-                || !f.task.submit(cycle, |d| {
+            // A tare on its way: taken when it is there (one asked for
+            // meanwhile waits for it); given up on after the transition
+            // wait.
+            let reply = if let Some(since) = f.tare_in_flight {
+                match f.task.try_take() {
+                    Poll::Pending if since.elapsed() < self.transition_wait => {
+                        f.tare_held = asked;
+                        continue;
+                    }
+                    reply => {
+                        f.tare_in_flight = None;
+                        f.tare_held = asked;
+                        reply
+                    }
+                }
+            } else {
+                if !asked {
+                    continue;
+                }
+                // This cycle's read may still be owed (its reply is
+                // dropped); a driver still busy gets the tare next cycle.
+                if !f.task.wait_owed(deadline) {
+                    f.tare_held = true;
+                    continue;
+                }
+                if !f.task.submit(cycle, |d| {
                     d.tare()
                         .map_err(|e| fail(&e))
                         .and_then(|()| d.read().map(Reply::Wrench).map_err(|e| fail(&e)))
-                })
-            {
-                continue;
-            }
-            match f.task.wait(deadline) {
+                }) {
+                    continue;
+                }
+                let reply = f.task.wait(deadline);
+                if matches!(reply, Poll::Pending) {
+                    f.tare_in_flight = Some(Instant::now());
+                    continue;
+                }
+                reply
+            };
+            match reply {
                 Poll::Ready(Ok(Reply::Wrench(s))) => {
                     f.tares = f.tares.wrapping_add(1);
                     let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
@@ -1068,6 +1413,25 @@ impl Daemon {
     fn requests(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
         let deadline = Instant::now() + self.reply_wait;
         for p in &mut self.pan_tilts {
+            // A command on its way: taken when it is there (the next
+            // commands wait for it); given up on after the transition wait.
+            if let Some((cmd, since)) = p.in_flight {
+                let reply = match p.task.try_take() {
+                    Poll::Pending if since.elapsed() < self.transition_wait => continue,
+                    other => other,
+                };
+                p.in_flight = None;
+                let out = SwitchOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    refused: &mut self.refused,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                p.answer(&cmd, reply, out);
+            }
             loop {
                 // A request held back (its driver was busy) goes first.
                 let cmd = match p.held.take() {
@@ -1110,35 +1474,43 @@ impl Daemon {
                 }) {
                     continue;
                 }
-                match p.task.wait(deadline) {
-                    Poll::Ready(Ok(Reply::Commanded(applied, st))) => {
-                        if !applied {
-                            self.refused += 1;
-                        }
-                        p.acked = (
-                            cmd.sequence,
-                            if applied {
-                                COMMAND_APPLIED
-                            } else {
-                                COMMAND_FAILED
-                            },
-                        );
-                        if let Some(st) = st {
-                            let m = PanTiltStateMsg::new(cycle, &st, p.acked.0, p.acked.1);
-                            rec(&mut self.rec, p.topics.map(|t| t.0), self.now_ns, &m);
-                            if p.state_pub.publish(m).is_err() {
-                                self.ipc_errors += 1;
-                            }
-                        }
-                    }
-                    Poll::Ready(Err((kind, e))) => {
-                        mark(faults, &mut self.details, kind, p.name, e);
-                    }
-                    _ => {}
+                let reply = p.task.wait(deadline);
+                if matches!(reply, Poll::Pending) {
+                    p.in_flight = Some((cmd, Instant::now()));
+                    break;
                 }
+                let out = SwitchOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    refused: &mut self.refused,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                p.answer(&cmd, reply, out);
             }
         }
         for ((name, p), io) in self.projectors.iter_mut().zip(&mut self.projector_io) {
+            // A switch on its way: taken when it is there (the next
+            // commands wait for it); given up on after the transition wait.
+            if let Some((cmd, since)) = io.in_flight {
+                let reply = match p.try_take() {
+                    Poll::Pending if since.elapsed() < self.transition_wait => continue,
+                    other => other,
+                };
+                io.in_flight = None;
+                let out = SwitchOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    refused: &mut self.refused,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                io.answer(*name, &cmd, reply, out);
+            }
             loop {
                 // A request held back (its driver was busy) goes first.
                 let cmd = match io.held.take() {
@@ -1174,31 +1546,21 @@ impl Daemon {
                 }) {
                     continue;
                 }
-                match p.wait(deadline) {
-                    Poll::Ready(Ok(Reply::Switched(applied, now))) => {
-                        if !applied {
-                            self.refused += 1;
-                        }
-                        io.acked = (
-                            cmd.sequence,
-                            if applied {
-                                COMMAND_APPLIED
-                            } else {
-                                COMMAND_FAILED
-                            },
-                        );
-                        let m =
-                            ProjectorStateMsg::new(cycle, self.now_ns, now, io.acked.0, io.acked.1);
-                        rec(&mut self.rec, io.topics.map(|t| t.0), self.now_ns, &m);
-                        if io.state_pub.publish(m).is_err() {
-                            self.ipc_errors += 1;
-                        }
-                    }
-                    Poll::Ready(Err((kind, e))) => {
-                        mark(faults, &mut self.details, kind, *name, e);
-                    }
-                    _ => {}
+                let reply = p.wait(deadline);
+                if matches!(reply, Poll::Pending) {
+                    io.in_flight = Some((cmd, Instant::now()));
+                    break;
                 }
+                let out = SwitchOut {
+                    rec: &mut self.rec,
+                    faults,
+                    details: &mut self.details,
+                    refused: &mut self.refused,
+                    ipc_errors: &mut self.ipc_errors,
+                    cycle,
+                    now_ns: self.now_ns,
+                };
+                io.answer(*name, &cmd, reply, out);
             }
         }
         let grab_deadline = Instant::now() + self.grab_wait;
@@ -1302,24 +1664,28 @@ impl Daemon {
     /// Marks every dead driver task, and every one late by the deadline.
     fn driver_faults(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
         let dl = (self.driver_deadline, self.reply_wait);
-        for a in &mut self.arms {
+        // A driver busy with an enable or a safe-state order is watched by
+        // `enabling` or `safe_orders` (its reply is taken there, and its
+        // bound is the transition wait).
+        let busy = self.busy();
+        for a in self.arms.iter_mut().filter(|a| !busy[a.name]) {
             task_fault(&mut a.task, a.name, cycle, dl, faults);
         }
-        for f in &mut self.forces {
+        for f in self.forces.iter_mut().filter(|f| !busy[f.name]) {
             task_fault(&mut f.task, f.name, cycle, dl, faults);
         }
         if let Some(c) = &mut self.cobot {
-            for (name, w) in &mut c.wheels {
+            for (name, w) in c.wheels.iter_mut().filter(|(n, _)| !busy[*n]) {
                 task_fault(w, *name, cycle, dl, faults);
             }
-            if let Some((name, cyl)) = &mut c.cylinder {
+            if let Some((name, cyl)) = c.cylinder.as_mut().filter(|(n, _)| !busy[*n]) {
                 task_fault(cyl, *name, cycle, dl, faults);
             }
         }
-        for (name, p) in &mut self.projectors {
+        for (name, p) in self.projectors.iter_mut().filter(|(n, _)| !busy[*n]) {
             task_fault(p, *name, cycle, dl, faults);
         }
-        for p in &mut self.pan_tilts {
+        for p in self.pan_tilts.iter_mut().filter(|p| !busy[p.name]) {
             task_fault(&mut p.task, p.name, cycle, dl, faults);
         }
         // A camera is only asked on a grab: its driver is checked for its
@@ -1409,7 +1775,7 @@ impl Daemon {
     fn refresh_connections(&mut self) {
         let mut ok = self.safety_pub.update_connections() & self.stats_pub.update_connections();
         for a in &self.arms {
-            ok &= a.states_pub.update_connections();
+            ok &= a.states_pub.update_connections() & a.tool.publisher.update_connections();
         }
         for f in &self.forces {
             ok &= f.wrench_pub.update_connections();
@@ -1436,101 +1802,318 @@ impl Daemon {
 
     /// Drives stopped, wheels φ = 0, cylinder stopped, projectors off.
     /// Every device is asked even when one fails; failures (and drivers
-    /// that cannot take the order: dead or hung) are reported.
-    fn apply_safe_state(&mut self, cycle: u64) {
-        let deadline = Instant::now() + self.transition_wait;
-        let mut asked: Vec<(usize, bool)> = Vec::new();
-        for a in &mut self.arms {
-            let ok = a.task.submit(cycle, |d| {
-                d.quick_stop().map(|()| Reply::Done).map_err(|e| fail(&e))
+    /// that cannot take the order: dead or hung) are reported. The orders
+    /// are confirmed up to `wait`: in the loop the reply wait (a real
+    /// drive's quick stop takes a bus cycle, a projector's switch an
+    /// exchange with its node), the rest followed by [`Self::safe_orders`]
+    /// in the next cycles (a driver still busy with the cycle's read takes
+    /// its order then); at start and stop the transition wait.
+    fn apply_safe_state(&mut self, cycle: u64, wait: Duration) {
+        let mut out = std::io::stderr();
+        let mut targets = Vec::new();
+        for (i, a) in self.arms.iter_mut().enumerate() {
+            // An enable on its way: the job quick-stops the drives when it
+            // returns (and `enabling` again when it takes the reply).
+            if let Some(e) = &a.enabling
+                && e.submitted
+                && e.failed.is_none()
+            {
+                e.cancel.store(true, Ordering::Release);
+                err(
+                    &mut out,
+                    format_args!(
+                        "safe state: `{}` is being enabled: quick-stopped when its enable returns",
+                        self.names[a.name]
+                    ),
+                );
+                continue;
+            }
+            a.enabling = None;
+            targets.push((a.name, SafeTarget::Arm(i)));
+        }
+        if let Some(c) = &self.cobot {
+            for (i, (name, _)) in c.wheels.iter().enumerate() {
+                targets.push((*name, SafeTarget::Wheel(i)));
+            }
+            if let Some((name, _)) = &c.cylinder {
+                targets.push((*name, SafeTarget::Cylinder));
+            }
+        }
+        for (i, (name, _)) in self.projectors.iter().enumerate() {
+            targets.push((*name, SafeTarget::Projector(i)));
+        }
+        for (i, p) in self.pan_tilts.iter().enumerate() {
+            targets.push((p.name, SafeTarget::PanTilt(i)));
+        }
+        // Orders of an earlier entry still owed are replaced (a driver
+        // still busy with one takes the new one when it answers).
+        self.safe_orders.clear();
+        let now = Instant::now();
+        for (name, target) in targets {
+            let submitted = self.submit_order(target, cycle);
+            self.safe_orders.push(SafeOrder {
+                name,
+                target,
+                submitted,
+                since: now,
             });
-            asked.push((a.name, ok));
         }
-        if let Some(c) = &mut self.cobot {
-            for (name, w) in &mut c.wheels {
-                let ok = w.submit(cycle, |d| {
-                    d.command_angle(0.0)
-                        .map(|()| Reply::Done)
-                        .map_err(|e| fail(&e))
-                });
-                asked.push((*name, ok));
+        let deadline = Instant::now() + wait;
+        let mut orders = core::mem::take(&mut self.safe_orders);
+        orders.retain(|o| {
+            if !o.submitted {
+                return true;
             }
-            if let Some((name, cyl)) = &mut c.cylinder {
-                let ok = cyl.submit(cycle, |d| {
-                    d.command_velocity(0.0)
-                        .map(|()| Reply::Done)
-                        .map_err(|e| fail(&e))
-                });
-                asked.push((*name, ok));
+            match self.take_order(o.target, Some(deadline)) {
+                Poll::Pending => true,
+                reply => {
+                    report_order(&self.names[o.name], reply, &mut out);
+                    false
+                }
             }
-        }
-        for (name, p) in &mut self.projectors {
-            let ok = p.submit(cycle, |d| {
-                d.set_enabled(false)
-                    .map(|()| Reply::Done)
-                    .map_err(|e| fail(&e))
-            });
-            asked.push((*name, ok));
-        }
-        for p in &mut self.pan_tilts {
-            let ok = p.task.submit(cycle, |d| {
-                d.halt().map(|()| Reply::Done).map_err(|e| fail(&e))
-            });
-            asked.push((p.name, ok));
-        }
-        let mut replies: Vec<Poll<Outcome>> = Vec::new();
-        for a in &mut self.arms {
-            replies.push(a.task.wait(deadline));
-        }
-        if let Some(c) = &mut self.cobot {
-            for (_, w) in &mut c.wheels {
-                replies.push(w.wait(deadline));
-            }
-            if let Some((_, cyl)) = &mut c.cylinder {
-                replies.push(cyl.wait(deadline));
+        });
+        if wait >= self.transition_wait {
+            for o in orders.drain(..) {
+                report_order(&self.names[o.name], Poll::Pending, &mut out);
             }
         }
-        for (_, p) in &mut self.projectors {
-            replies.push(p.wait(deadline));
-        }
-        for p in &mut self.pan_tilts {
-            replies.push(p.task.wait(deadline));
+        self.safe_orders = orders;
+    }
+
+    /// Follows the safe state's orders not confirmed yet (every cycle,
+    /// before the reads; never blocks): submits one its driver was too
+    /// busy to take, takes a reply that is there; reports failures, and
+    /// orders not taken or confirmed within the transition wait.
+    fn safe_orders(&mut self, cycle: u64) {
+        if self.safe_orders.is_empty() {
+            return;
         }
         let mut out = std::io::stderr();
-        for ((name, submitted), reply) in asked.into_iter().zip(replies) {
-            let device = &self.names[name];
-            match (submitted, reply) {
-                (true, Poll::Ready(Ok(_))) => {}
-                (true, Poll::Ready(Err((_, e)))) => {
-                    err(&mut out, format_args!("safe state: `{device}`: {e}"));
+        let mut orders = core::mem::take(&mut self.safe_orders);
+        orders.retain_mut(|o| {
+            if !o.submitted {
+                o.submitted = self.submit_order(o.target, cycle);
+            }
+            let reply = if o.submitted {
+                self.take_order(o.target, None)
+            } else {
+                Poll::Pending
+            };
+            match reply {
+                Poll::Pending if o.since.elapsed() <= self.transition_wait => true,
+                reply => {
+                    report_order(&self.names[o.name], reply, &mut out);
+                    false
                 }
-                _ => err(
-                    &mut out,
-                    format_args!("safe state: the driver of `{device}` did not take the order"),
-                ),
+            }
+        });
+        self.safe_orders = orders;
+    }
+
+    /// Per device (name index): its driver is busy with an arm's enable
+    /// or a safe-state order, whose reply is taken by `enabling` or
+    /// `safe_orders`: not read (nor checked) meanwhile.
+    fn busy(&self) -> Vec<bool> {
+        let mut busy = vec![false; self.names.len()];
+        for o in &self.safe_orders {
+            busy[o.name] = true;
+        }
+        for a in self.arms.iter().filter(|a| a.enabling.is_some()) {
+            busy[a.name] = true;
+        }
+        for ((name, _), io) in self.projectors.iter().zip(&self.projector_io) {
+            busy[*name] |= io.in_flight.is_some();
+        }
+        for p in self.pan_tilts.iter().filter(|p| p.in_flight.is_some()) {
+            busy[p.name] = true;
+        }
+        for f in self.forces.iter().filter(|f| f.tare_in_flight.is_some()) {
+            busy[f.name] = true;
+        }
+        busy
+    }
+
+    /// Submits the safe state's order to `target`'s driver.
+    fn submit_order(&mut self, target: SafeTarget, cycle: u64) -> bool {
+        match target {
+            SafeTarget::Arm(i) => self.arms.get_mut(i).is_some_and(|a| {
+                a.task.submit(cycle, |d| {
+                    d.quick_stop().map(|()| Reply::Done).map_err(|e| fail(&e))
+                })
+            }),
+            SafeTarget::Wheel(i) => self
+                .cobot
+                .as_mut()
+                .and_then(|c| c.wheels.get_mut(i))
+                .is_some_and(|(_, w)| {
+                    w.submit(cycle, |d| {
+                        d.command_angle(0.0)
+                            .map(|()| Reply::Done)
+                            .map_err(|e| fail(&e))
+                    })
+                }),
+            SafeTarget::Cylinder => self
+                .cobot
+                .as_mut()
+                .and_then(|c| c.cylinder.as_mut())
+                .is_some_and(|(_, cyl)| {
+                    cyl.submit(cycle, |d| {
+                        d.command_velocity(0.0)
+                            .map(|()| Reply::Done)
+                            .map_err(|e| fail(&e))
+                    })
+                }),
+            SafeTarget::Projector(i) => self.projectors.get_mut(i).is_some_and(|(_, p)| {
+                p.submit(cycle, |d| {
+                    d.set_enabled(false)
+                        .map(|()| Reply::Done)
+                        .map_err(|e| fail(&e))
+                })
+            }),
+            SafeTarget::PanTilt(i) => self.pan_tilts.get_mut(i).is_some_and(|p| {
+                p.task.submit(cycle, |d| {
+                    d.halt().map(|()| Reply::Done).map_err(|e| fail(&e))
+                })
+            }),
+        }
+    }
+
+    /// The reply to `target`'s order: waited for until `deadline`, or
+    /// (`None`) taken if it is there.
+    fn take_order(&mut self, target: SafeTarget, deadline: Option<Instant>) -> Poll<Outcome> {
+        fn take<D: Send + 'static>(
+            t: &mut DriverTask<D, Outcome>,
+            deadline: Option<Instant>,
+        ) -> Poll<Outcome> {
+            match deadline {
+                Some(at) => t.wait(at),
+                None => t.try_take(),
+            }
+        }
+        let polled = match target {
+            SafeTarget::Arm(i) => self.arms.get_mut(i).map(|a| take(&mut a.task, deadline)),
+            SafeTarget::Wheel(i) => self
+                .cobot
+                .as_mut()
+                .and_then(|c| c.wheels.get_mut(i))
+                .map(|(_, w)| take(w, deadline)),
+            SafeTarget::Cylinder => self
+                .cobot
+                .as_mut()
+                .and_then(|c| c.cylinder.as_mut())
+                .map(|(_, cyl)| take(cyl, deadline)),
+            SafeTarget::Projector(i) => self.projectors.get_mut(i).map(|(_, p)| take(p, deadline)),
+            SafeTarget::PanTilt(i) => self
+                .pan_tilts
+                .get_mut(i)
+                .map(|p| take(&mut p.task, deadline)),
+        };
+        polled.unwrap_or(Poll::Idle)
+    }
+
+    /// Powers the arms for the controller: each re-enabled holding
+    /// position on its driver task. The loop waits for the enables up to
+    /// the reply wait (a simulated arm's enable is immediate); a real
+    /// drive's takes several bus cycles per joint and is taken in a later
+    /// cycle by [`Self::enabling`], the cell arming meanwhile.
+    fn arm_drives(&mut self, cycle: u64) {
+        let deadline = Instant::now() + self.reply_wait;
+        for a in &mut self.arms {
+            let cancel = Arc::new(AtomicBool::new(false));
+            let submitted = submit_enable(&mut a.task, cycle, &cancel);
+            a.enabling = Some(Enabling {
+                since: Instant::now(),
+                cycle,
+                submitted,
+                cancel,
+                failed: None,
+            });
+        }
+        for a in &mut self.arms {
+            let Some(e) = &mut a.enabling else { continue };
+            if !e.submitted {
+                continue;
+            }
+            match a.task.wait(deadline) {
+                Poll::Ready(Ok(_)) => a.enabling = None,
+                Poll::Ready(Err((_, text))) => e.failed = Some(text),
+                // Taken (or found dead) by `enabling` in a later cycle.
+                _ => {}
             }
         }
     }
 
-    /// Powers the arms for the controller: re-enabled holding position.
-    // The arm's error (its backend's, in the limit decorator's) is made
-    // only on failure; not worth boxing.
-    #[allow(clippy::result_large_err)]
-    fn arm_drives(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
-        let deadline = Instant::now() + self.transition_wait;
+    /// Whether the cell is still arming: an arm's enable is owed, or
+    /// failed (the cell goes safe for it in this cycle).
+    fn arming(&self) -> bool {
+        self.arms
+            .iter()
+            .any(|a| a.enabling.as_ref().is_some_and(|e| !e.cancelled()))
+    }
+
+    /// Follows the arms' enables (every cycle, before the reads; never
+    /// blocks): submits one its driver was too busy to take, takes a reply
+    /// that is there, and marks a failed enable (`driver-dead`), a dead
+    /// driver, and an enable not done within the transition wait
+    /// (`driver-late`). An enable cancelled by the safe state is followed
+    /// until it returns, the drives then quick-stopped again.
+    fn enabling(&mut self, cycle: u64, faults: &mut Vec<FaultMark>) {
         for a in &mut self.arms {
-            // A quick-stopped drive is brought back through disable (it
-            // is at rest) and enable (holding where it is).
-            a.task.submit(cycle, |d| {
-                d.disable()
-                    .and_then(|()| d.enable())
-                    .map(|()| Reply::Done)
-                    .map_err(|e| fail(&e))
-            });
-        }
-        for a in &mut self.arms {
-            if let Poll::Ready(Err((kind, e))) = a.task.wait(deadline) {
-                mark(faults, &mut self.details, kind, a.name, e);
+            let Some(e) = &mut a.enabling else { continue };
+            let name = a.name;
+            if let Some(text) = &e.failed {
+                self.details[name] = Some(format!("enabling failed: {text}"));
+                faults.push(FaultMark::Dead(name));
+                continue;
+            }
+            if !e.submitted {
+                if e.cancelled() {
+                    a.enabling = None;
+                    continue;
+                }
+                e.submitted = submit_enable(&mut a.task, cycle, &e.cancel);
+            }
+            let reply = if e.submitted {
+                a.task.try_take()
+            } else if a.task.dead().is_some() {
+                Poll::Dead
+            } else {
+                Poll::Pending
+            };
+            match reply {
+                Poll::Ready(r) => {
+                    if e.cancelled() {
+                        a.enabling = None;
+                        a.task.submit(cycle, |d| {
+                            d.quick_stop().map(|()| Reply::Done).map_err(|e| fail(&e))
+                        });
+                    } else if let Err((_, text)) = r {
+                        self.details[name] = Some(format!("enabling failed: {text}"));
+                        e.failed = Some(text);
+                        faults.push(FaultMark::Dead(name));
+                    } else {
+                        a.enabling = None;
+                    }
+                }
+                Poll::Dead => {
+                    a.enabling = None;
+                    faults.push(FaultMark::Dead(name));
+                }
+                Poll::Idle => a.enabling = None,
+                Poll::Pending => {
+                    let waited = e.since.elapsed();
+                    let cycles = cycle.saturating_sub(e.cycle);
+                    if !e.cancelled()
+                        && waited > self.transition_wait
+                        && cycles >= self.driver_deadline
+                    {
+                        self.details[name] = Some(format!(
+                            "enabling has not finished in {:.0} ms",
+                            waited.as_secs_f64() * 1e3
+                        ));
+                        faults.push(FaultMark::Late(name, cycles));
+                    }
+                }
             }
         }
     }
@@ -1773,9 +2356,29 @@ fn safety_message(s: &Supervisor, cycle: u64, last_controller: u64) -> SafetySta
     }
 }
 
+/// The safety state while the armed controller's drives are enabled
+/// (`SAFETY_ARMING`).
+fn arming_message(s: &Supervisor, cycle: u64) -> SafetyStateMsg {
+    let (controller, since) = match s.state() {
+        SafetyState::Armed { controller, since } => (*controller, *since),
+        SafetyState::Safe { .. } => (0, cycle),
+    };
+    SafetyStateMsg::new(
+        cycle,
+        SAFETY_ARMING,
+        0,
+        since,
+        s.epoch(),
+        controller,
+        &format!("arming for controller {controller:#x}: enabling the drives"),
+    )
+}
+
 /// The loop's state shared by the free-running and lockstep loops.
 struct Core {
     sup: Supervisor,
+    /// Armed, the drives still being enabled: nothing is commanded.
+    arming: bool,
     stats: LoopStats,
     /// Faults of this cycle; faults found while commanding (next cycle's).
     faults: Vec<FaultMark>,
@@ -1806,6 +2409,16 @@ impl Core {
         heartbeat: Option<Heartbeat>,
         estop: Option<&str>,
     ) -> Transition {
+        // A safe cell does not arm while a driver is busy with an enable,
+        // a safe-state order or a request (the device is not read
+        // meanwhile, so its faults would go unseen).
+        if !self.sup.is_armed() {
+            for (i, busy) in d.busy().into_iter().enumerate() {
+                if busy {
+                    self.faults.push(FaultMark::Late(i, 0));
+                }
+            }
+        }
         let marks: Vec<Fault<'_>> = self
             .faults
             .iter()
@@ -1830,12 +2443,24 @@ impl Core {
         let transition = self.sup.step(self.cycle, &input);
         drop(marks);
         match transition {
-            Transition::EnteredSafe => d.apply_safe_state(self.cycle),
-            Transition::Armed => d.arm_drives(self.cycle, &mut self.pending),
+            Transition::EnteredSafe => d.apply_safe_state(self.cycle, d.reply_wait),
+            Transition::Armed => d.arm_drives(self.cycle),
             Transition::None => {}
         }
-        if transition != Transition::None {
-            self.safety = safety_message(&self.sup, self.cycle, d.last_controller);
+        // Armed once every drive is enabled: until then the cell is
+        // arming, and the loop goes on at its period meanwhile.
+        let arming = self.sup.is_armed() && d.arming();
+        let armed_now = self.arming && !arming && self.sup.is_armed();
+        self.arming = arming;
+        if transition != Transition::None || armed_now {
+            self.safety = if arming {
+                arming_message(&self.sup, self.cycle)
+            } else {
+                safety_message(&self.sup, self.cycle, d.last_controller)
+            };
+            if transition == Transition::EnteredSafe {
+                self.safety = self.safety.with_error(&trip_errors(&self.faults, d));
+            }
             rec(&mut d.rec, d.safety_topic, d.now_ns, &self.safety);
             let mut o = std::io::stderr().lock();
             let _ = writeln!(
@@ -1858,9 +2483,10 @@ impl Core {
         transition
     }
 
-    /// The armed controller.
+    /// The armed controller (none while arming).
     const fn armed(&self) -> Option<u64> {
         match self.sup.state() {
+            SafetyState::Armed { .. } if self.arming => None,
             SafetyState::Armed { controller, .. } => Some(*controller),
             SafetyState::Safe { .. } => None,
         }
@@ -1875,11 +2501,10 @@ impl Core {
         }
         if (self.cycle == 1 || self.cycle.is_multiple_of(STATS_EVERY))
             && d.stats_pub
-                .publish(LoopStatsMsg::new(
-                    self.cycle,
-                    self.period_ns,
-                    &self.stats.summary(),
-                ))
+                .publish(
+                    LoopStatsMsg::new(self.cycle, self.period_ns, &self.stats.summary())
+                        .with_mode(loop_mode(d)),
+                )
                 .is_err()
         {
             d.ipc_errors += 1;
@@ -1908,15 +2533,14 @@ impl Core {
             SafeReason::Shutdown,
             format!("daemon stopping ({why})"),
         );
-        d.apply_safe_state(self.cycle);
+        d.apply_safe_state(self.cycle, d.transition_wait);
         self.safety = safety_message(&self.sup, self.cycle, d.last_controller);
         rec(&mut d.rec, d.safety_topic, d.now_ns, &self.safety);
         let _ = d.safety_pub.publish(self.safety);
-        let _ = d.stats_pub.publish(LoopStatsMsg::new(
-            self.cycle,
-            self.period_ns,
-            &self.stats.summary(),
-        ));
+        let _ = d.stats_pub.publish(
+            LoopStatsMsg::new(self.cycle, self.period_ns, &self.stats.summary())
+                .with_mode(loop_mode(d)),
+        );
         true
     }
 }
@@ -1989,6 +2613,10 @@ fn lockstep(
             ever_armed = true;
         }
         core.publish(d);
+        // The controller's go: the loop statistics record, per cycle an
+        // armed controller is waited for, the wall time from here to its
+        // `cycle_done` (a wait that ends without it, a miss).
+        let mut go = Instant::now();
         let mut deadline = match (core.armed().is_some(), lagging, ever_armed) {
             (true, false, _) => Some(cycle_start + timeout),
             (true, true, _) | (false, _, true) => Some(cycle_start + period),
@@ -2007,6 +2635,7 @@ fn lockstep(
                 && d.cycle_done(c, core.cycle)
             {
                 lagging = false;
+                core.stats.record(go.elapsed(), 0);
                 break;
             }
             // An E-stop while waiting ends the wait: the cycle's decision
@@ -2022,7 +2651,8 @@ fn lockstep(
                         ever_armed = true;
                         lagging = false;
                         core.publish(d);
-                        deadline = Some(Instant::now() + timeout);
+                        go = Instant::now();
+                        deadline = Some(go + timeout);
                     }
                 } else {
                     heartbeat = Some(h);
@@ -2034,6 +2664,9 @@ fn lockstep(
             }
             if deadline.is_some_and(|t| Instant::now() >= t) {
                 lagging = core.armed().is_some();
+                if lagging {
+                    core.stats.record(go.elapsed(), 1);
+                }
                 break;
             }
             std::thread::sleep(Duration::from_micros(50));
@@ -2049,13 +2682,16 @@ fn lockstep(
 
 /// `hotcell run`.
 pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
-    let config = match config::load(&args.config) {
+    let mut config = match config::load(&args.config) {
         Ok(c) => c,
         Err(e) => {
             let _ = writeln!(std::io::stderr(), "error: {e}");
             return Ok(ExitCode::from(BAD_CONFIG));
         }
     };
+    if let Some(seed) = args.seed {
+        config.cell.get_mut().seed = seed;
+    }
     let period = match config.physics_step() {
         Ok(p) => p,
         Err(e) => {
@@ -2129,10 +2765,20 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let ipc = Ipc::new(true).context("starting iceoryx2")?;
     // Installs the SIGINT/SIGTERM handler (reading clears nothing yet).
     let _ = ipc::termination_requested();
-    let recorder = match &args.record {
+    let record_path = recording::path(args, &cell_name)?;
+    let recorder = match &record_path {
         Some(path) => {
-            let mut r = Recorder::create(path)
+            let mut r = Recorder::create_with(path, args.record_compression)
                 .with_context(|| format!("creating the recording {}", path.display()))?;
+            if let Some(dir) = &args.record_dir {
+                recording::prune(dir, &cell_name, args.record_keep, path);
+            }
+            writeln!(
+                std::io::stdout(),
+                "hotcell run: recording to {} ({} chunks)",
+                path.display(),
+                args.record_compression
+            )?;
             r.metadata(
                 "hotcell-run",
                 std::collections::BTreeMap::from([
@@ -2189,6 +2835,16 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         args,
         (reply_wait, transition_wait, driver_deadline),
     )?;
+    // The arms' tool poses are in the world frame of the config.
+    for a in &config.arm {
+        let a = a.get_ref();
+        if let (Some(port), Ok(pose)) = (
+            d.arms.iter_mut().find(|p| d.names[p.name] == a.name()),
+            a.world_from_base(),
+        ) {
+            port.tool.world_from_base = pose;
+        }
+    }
     let rt_report = rt::apply(RtRequest {
         fifo_priority: args.rt_priority,
         lock_memory: args.lock_memory,
@@ -2196,7 +2852,7 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let sup = Supervisor::new(SupervisorConfig {
         heartbeat_deadline: args.heartbeat_deadline,
     });
-    d.apply_safe_state(0);
+    d.apply_safe_state(0, d.transition_wait);
     {
         let mut o = std::io::stdout().lock();
         writeln!(
@@ -2230,6 +2886,7 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let mut core = Core {
         safety: safety_message(&sup, 0, 0),
         sup,
+        arming: false,
         stats: LoopStats::new(),
         faults: Vec::with_capacity(16),
         pending: Vec::with_capacity(16),
@@ -2249,7 +2906,12 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
         match r.finish() {
             Ok(n) => writeln!(
                 std::io::stdout(),
-                "hotcell run: recorded {n} messages ({dropped} dropped)"
+                "hotcell run: recorded {n} messages ({dropped} dropped){}",
+                record_path
+                    .as_ref()
+                    .and_then(|p| Some((p, std::fs::metadata(p).ok()?.len())))
+                    .map(|(p, len)| format!(": {}, {:.1} MB", p.display(), len as f64 / 1e6))
+                    .unwrap_or_default()
             )?,
             Err(e) => err(
                 &mut std::io::stderr(),
@@ -2257,9 +2919,14 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             ),
         }
     }
+    let (what, missed) = if loop_mode(&d) == LOOP_LOCKSTEP {
+        ("controller wait per cycle", "lockstep timeouts")
+    } else {
+        ("lateness", "missed")
+    };
     writeln!(
         std::io::stdout(),
-        "hotcell run: stopped at cycle {cycle} in the safe state; lateness p50 {} p99 {} max {}, {} missed; {} commands refused, {} IPC errors",
+        "hotcell run: stopped at cycle {cycle} in the safe state; {what} p50 {} p99 {} max {}, {} {missed}; {} commands refused, {} IPC errors",
         micros(s.p50),
         micros(s.p99),
         micros(s.max),
@@ -2316,26 +2983,46 @@ pub(crate) fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
         )?;
         return Ok(ExitCode::FAILURE);
     };
+    let lockstep = st.mode == LOOP_LOCKSTEP;
     writeln!(
         o,
-        "{name}: cycle {}, loop {:.0} Hz",
+        "{name}: cycle {}, loop {:.0} Hz{}",
         sf.cycle.max(st.cycle),
-        1e9 / st.period_ns.max(1) as f64
+        1e9 / st.period_ns.max(1) as f64,
+        if lockstep {
+            " of cell time, in lockstep with the controller"
+        } else {
+            ""
+        }
     )?;
+    let (what, missed) = if lockstep {
+        // No deadlines: the wall time each cycle waited for the armed
+        // controller, and the waits it did not answer in time.
+        (
+            "controller wait per cycle",
+            format!(
+                "lockstep timeouts {} of {} cycles waited for",
+                st.misses, st.samples
+            ),
+        )
+    } else {
+        (
+            "lateness",
+            format!("misses {} of {} ticks", st.misses, st.samples),
+        )
+    };
     writeln!(
         o,
-        "lateness: p50 {}, p99 {}, p99.9 {}, max {}; misses {} of {} ticks",
+        "{what}: p50 {}, p99 {}, p99.9 {}, max {}; {missed}",
         micros(st.p50_ns),
         micros(st.p99_ns),
         micros(st.p999_ns),
         micros(st.max_ns),
-        st.misses,
-        st.samples
     )?;
-    let state = if sf.state == SAFETY_ARMED {
-        "ARMED"
-    } else {
-        "SAFE"
+    let state = match sf.state {
+        SAFETY_ARMED => "ARMED",
+        SAFETY_ARMING => "ARMING",
+        _ => "SAFE",
     };
     let reason = SafeReason::from_code(sf.reason).map_or("-", SafeReason::as_str);
     writeln!(
@@ -2345,6 +3032,10 @@ pub(crate) fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
         sf.epoch,
         sf.text()
     )?;
+    let error = sf.error();
+    if !error.is_empty() {
+        writeln!(o, "error: {error}")?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -2397,10 +3088,10 @@ pub(crate) fn estop(args: &EStopArgs) -> anyhow::Result<ExitCode> {
     let mut o = std::io::stdout().lock();
     match (first, newest) {
         (Some(f), Some(n)) if n.cycle >= f + 2 => {
-            let state = if n.state == SAFETY_ARMED {
-                "ARMED"
-            } else {
-                "SAFE"
+            let state = match n.state {
+                SAFETY_ARMED => "ARMED",
+                SAFETY_ARMING => "ARMING",
+                _ => "SAFE",
             };
             let reason = SafeReason::from_code(n.reason).map_or("-", SafeReason::as_str);
             writeln!(
@@ -2418,6 +3109,178 @@ pub(crate) fn estop(args: &EStopArgs) -> anyhow::Result<ExitCode> {
                 timeout.as_secs_f64()
             )?;
             Ok(ExitCode::FAILURE)
+        }
+    }
+}
+
+/// The recording policy of `hotcell run`: `--record FILE`, or one file
+/// per run in `--record-dir DIR` named by the cell and its start time,
+/// the oldest pruned beyond `--record-keep`; `--no-record` wins.
+mod recording {
+    use std::path::{Path, PathBuf};
+    use std::time::{SystemTime, UNIX_EPOCH};
+
+    use anyhow::Context as _;
+
+    use super::RunArgs;
+
+    /// Where this run records, if it does (the directory is created).
+    pub(super) fn path(args: &RunArgs, cell: &str) -> anyhow::Result<Option<PathBuf>> {
+        if args.no_record {
+            return Ok(None);
+        }
+        if let Some(p) = &args.record {
+            return Ok(Some(p.clone()));
+        }
+        let Some(dir) = &args.record_dir else {
+            return Ok(None);
+        };
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("creating the recording directory {}", dir.display()))?;
+        let stem = format!("{cell}-{}", utc_stamp(SystemTime::now()));
+        let mut p = dir.join(format!("{stem}.mcap"));
+        let mut n = 1;
+        while p.exists() {
+            p = dir.join(format!("{stem}-{n}.mcap"));
+            n += 1;
+        }
+        Ok(Some(p))
+    }
+
+    /// Deletes all but the newest `keep` recordings of `cell` in `dir`
+    /// (`keep` 0: none deleted); `current` is never deleted. A file that
+    /// cannot be deleted is reported and kept.
+    pub(super) fn prune(dir: &Path, cell: &str, keep: usize, current: &Path) {
+        if keep == 0 {
+            return;
+        }
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        let prefix = format!("{cell}-");
+        let mut runs: Vec<((String, u64), PathBuf)> = entries
+            .filter_map(Result::ok)
+            .map(|e| e.path())
+            .filter_map(|p| {
+                let key = run_key(p.file_name()?.to_str()?, &prefix)?;
+                Some((key, p))
+            })
+            .collect();
+        // By start time, then by the same second's number.
+        runs.sort();
+        let excess = runs.len().saturating_sub(keep);
+        for (_, old) in runs
+            .iter()
+            .take(excess)
+            .filter(|(_, p)| p.as_path() != current)
+        {
+            if let Err(e) = std::fs::remove_file(old) {
+                eprintln!(
+                    "hotcell run: could not delete the old recording {}: {e}",
+                    old.display()
+                );
+            }
+        }
+    }
+
+    /// The start time and number of `<cell>-YYYYmmddTHHMMSSZ[-N].mcap`.
+    fn run_key(name: &str, prefix: &str) -> Option<(String, u64)> {
+        let rest = name.strip_prefix(prefix)?.strip_suffix(".mcap")?;
+        let stamp = rest.get(..16)?;
+        let b = stamp.as_bytes();
+        let ok =
+            b[8] == b'T' && b[15] == b'Z' && b[..8].iter().chain(&b[9..15]).all(u8::is_ascii_digit);
+        if !ok {
+            return None;
+        }
+        let n = match rest.get(16..)? {
+            "" => 0,
+            s => s.strip_prefix('-')?.parse().ok()?,
+        };
+        Some((stamp.to_owned(), n))
+    }
+
+    /// `YYYYmmddTHHMMSSZ` of `t`, UTC.
+    pub(super) fn utc_stamp(t: SystemTime) -> String {
+        let secs = t.duration_since(UNIX_EPOCH).map_or(0, |d| d.as_secs());
+        let (y, m, d) = civil_from_days(i64::try_from(secs / 86_400).unwrap_or(0));
+        let r = secs % 86_400;
+        format!(
+            "{y:04}{m:02}{d:02}T{:02}{:02}{:02}Z",
+            r / 3600,
+            r % 3600 / 60,
+            r % 60
+        )
+    }
+
+    /// The proleptic Gregorian date of `z` days after 1970-01-01 (H.
+    /// Hinnant's `civil_from_days`).
+    fn civil_from_days(z: i64) -> (i64, i64, i64) {
+        let z = z + 719_468;
+        let era = z.div_euclid(146_097);
+        let doe = z.rem_euclid(146_097);
+        let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+        let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+        let mp = (5 * doy + 2) / 153;
+        let d = doy - (153 * mp + 2) / 5 + 1;
+        let m = if mp < 10 { mp + 3 } else { mp - 9 };
+        (yoe + era * 400 + i64::from(m <= 2), m, d)
+    }
+
+    #[cfg(test)]
+    #[allow(clippy::unwrap_used)]
+    mod tests {
+        use super::*;
+        use core::time::Duration;
+
+        fn at(secs: u64) -> String {
+            utc_stamp(UNIX_EPOCH + Duration::from_secs(secs))
+        }
+
+        #[test]
+        fn stamps_are_utc_calendar_times() {
+            // `date -u -d @N +%Y%m%dT%H%M%SZ`.
+            assert_eq!(at(0), "19700101T000000Z");
+            assert_eq!(at(951_782_400), "20000229T000000Z");
+            assert_eq!(at(951_868_799), "20000229T235959Z");
+            assert_eq!(at(1_798_692_345), "20261231T044545Z");
+            assert_eq!(at(4_107_542_400), "21000301T000000Z");
+        }
+
+        #[test]
+        fn only_run_files_of_the_cell_are_pruned_oldest_first() {
+            let dir = std::env::temp_dir().join(format!("hotcell-prune-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&dir);
+            std::fs::create_dir_all(&dir).unwrap();
+            let names = [
+                "c-20261214T010000Z.mcap",
+                "c-20261214T020000Z.mcap",
+                "c-20261214T020000Z-1.mcap",
+                "c-20261214T030000Z.mcap",
+                "other-20261214T000000Z.mcap",
+                "c-notes.mcap",
+                "c-20261214T000000Z.txt",
+            ];
+            for n in names {
+                std::fs::write(dir.join(n), b"x").unwrap();
+            }
+            prune(&dir, "c", 2, &dir.join("c-20261214T030000Z.mcap"));
+            let mut left: Vec<String> = std::fs::read_dir(&dir)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().into_string().unwrap())
+                .collect();
+            left.sort();
+            assert_eq!(
+                left,
+                [
+                    "c-20261214T000000Z.txt",
+                    "c-20261214T020000Z-1.mcap",
+                    "c-20261214T030000Z.mcap",
+                    "c-notes.mcap",
+                    "other-20261214T000000Z.mcap",
+                ]
+            );
+            let _ = std::fs::remove_dir_all(&dir);
         }
     }
 }

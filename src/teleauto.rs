@@ -167,13 +167,23 @@ pub struct GroundTruthPipe {
 /// # Errors
 /// [`TelecollabError::Missing`] when the scene has no such cylinder.
 pub fn world_pipe(handle: &SimCellHandle, name: &str) -> Result<PipeModel, TelecollabError> {
-    let (world_from_pipe, radius) = handle
-        .sim()
-        .with_scene(|s| {
-            s.primitive(name).and_then(|p| match p.shape {
-                Shape::Cylinder { radius, .. } => Some((p.world_from_shape, radius)),
-                _ => None,
-            })
+    handle.sim().with_scene(|s| scene_pipe(s, name))
+}
+
+/// The cylinder `name` of `scene` (a simulator's, or the config's
+/// `scene_geometry`), world frame.
+///
+/// # Errors
+/// [`TelecollabError::Missing`] when the scene has no such cylinder.
+pub fn scene_pipe(
+    scene: &hotcell_sim::scene::Scene,
+    name: &str,
+) -> Result<PipeModel, TelecollabError> {
+    let (world_from_pipe, radius) = scene
+        .primitive(name)
+        .and_then(|p| match p.shape {
+            Shape::Cylinder { radius, .. } => Some((p.world_from_shape, radius)),
+            _ => None,
         })
         .ok_or(TelecollabError::Missing {
             what: "pipe (a cylinder of the scene)",
@@ -227,6 +237,22 @@ impl PipeSource for PerceivedPipe {
         handle: &SimCellHandle,
         world_from_base: &Isometry3<f64>,
     ) -> Result<PipeModel, TelecollabError> {
+        self.measure_with(&mut crate::measure::SimRig::new(handle), world_from_base)
+    }
+}
+
+impl PerceivedPipe {
+    /// The pipe measured on the devices of `rig` (the simulator's in
+    /// process, the daemon's over iceoryx2 out of process), in the arm's
+    /// base frame given `world_from_base`.
+    ///
+    /// # Errors
+    /// The measurement failed, or its cylinder is no usable pipe model.
+    pub fn measure_with<R: crate::measure::MeasureRig + ?Sized>(
+        &self,
+        rig: &mut R,
+        world_from_base: &Isometry3<f64>,
+    ) -> Result<PipeModel, TelecollabError> {
         let aim = self
             .config
             .inspection
@@ -234,9 +260,9 @@ impl PipeSource for PerceivedPipe {
             .and_then(|i| i.get_ref().perceived_pipe)
             == Some(crate::config::PerceivedPipeLocate::Aim);
         let r = if aim {
-            crate::measure::aim_and_measure_pipe(&self.config, handle, self.sensor.as_deref())
+            crate::measure::aim_and_measure_pipe_with(&self.config, rig, self.sensor.as_deref())
         } else {
-            crate::measure::measure_pipe(&self.config, handle, self.sensor.as_deref())
+            crate::measure::measure_pipe_with(&self.config, rig, self.sensor.as_deref())
         }
         .map_err(|e| invalid("perceived pipe", format!("{e:#}")))?;
         let m = agents::pipe_model(&r.measurement).map_err(ctl_err)?;

@@ -8,49 +8,55 @@
 //! advance only when this controller has finished its cycle, so on the
 //! same seed the cut sees what it sees in process: the figures
 //! ([`CutMetrics`](crate::teleauto::CutMetrics)) come out bit for bit the
-//! same. What the controller process does not get over the HAL:
+//! same.
 //!
+//! - **The pipe's model** (inspection's output): measured by structured
+//!   light ([`PerceivedPipe`], as configured) through the daemon: the same
+//!   measurement as in process ([`crate::measure::measure_pipe_with`],
+//!   [`Scanner`](hotcell_controllers::perception::scan::Scanner)) on the
+//!   daemon's pan/tilt units, projectors and cameras over iceoryx2
+//!   ([`IpcPanTilt`], [`IpcProjector`], [`IpcCamera`]; limits, patterns and
+//!   intrinsics from the config), its waits paced by the daemon's lockstep
+//!   cycles (a [`Pacer`] that advances by whole cycles): the daemon's
+//!   simulator renders the images, at the instants the in-process
+//!   measurement captures them. A world-mounted sensor's mount is the
+//!   config's; an arm-mounted one's comes from the arm's joint states
+//!   (`<arm>/joint_states`) through the config's chain.
 //! - **Ground truth**, for the figures only (the controller never sees
 //!   it): the tool pose from the daemon's simulator-only service
 //!   `<arm>/sim_tool_pose` (`--sim-control`), as the in-process run reads
-//!   the simulator; the pipe from this process's own copy of the cell
-//!   (the same config and seed: the scene is the config's).
-//! - **The pipe's model** (inspection's output): measured by structured
-//!   light ([`PerceivedPipe`], as configured) on this process's copy of
-//!   the cell, the same seed's simulated measurement the in-process run
-//!   makes; the perception does not run against the daemon's cameras and
-//!   pan/tilt units (they have no services yet). The daemon's cell is then
-//!   idled (cycles without commands) for the measurement's simulated
-//!   duration, as the in-process cut's cell is stepped by its
-//!   measurement, so the cut starts at the same instant.
+//!   the simulator; the pipe from the config's scene (the scene the
+//!   daemon's simulator is built from). No simulator runs in this process.
 //! - The simulated operator: teleautonomy only (the operator hands off;
 //!   the master command is zero, as the idle simulated operator's); no
 //!   fault injection.
 
 use core::time::Duration;
+use std::collections::BTreeMap;
 use std::time::Instant;
 
+use hotcell_controllers::pacer::Pacer;
 use hotcell_controllers::teleauto::PipeModel;
-use hotcell_hal::force::{ForceSensor, ForceSensorBias};
-use hotcell_hal::servo::{Arm, JointState};
+use hotcell_hal::camera::{FrameFormat, PixelFormat};
+use hotcell_hal::force::Wrench;
 use hotcell_hal::{Error as _, Timestamp};
-use hotcell_runtime::hal_backend::{IpcDeviceError, IpcForceSensor};
+use hotcell_runtime::hal_backend::{
+    IpcCamera, IpcDeviceError, IpcForceSensor, IpcPanTilt, IpcProjector, Newest,
+};
 use hotcell_runtime::ipc::{
-    self, CycleDoneMsg, HeartbeatMsg, Ipc, IpcError, Pub, SAFETY_ARMED, SAFETY_SAFE,
-    SafetyStateMsg, SimToolPoseMsg, Sub,
+    self, CycleDoneMsg, HeartbeatMsg, Ipc, IpcError, JointStatesMsg, Pub, SAFETY_ARMED,
+    SAFETY_SAFE, SafetyStateMsg, SimToolPoseMsg, Sub,
 };
 use hotcell_sim::{FaultSpec, OperatorIntent};
-use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector6};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3, Vector6};
 
 #[cfg(doc)]
 use hotcell_controllers::teleauto::TeleautoController;
 
-use crate::cell::{SimCellHandle, build_sim};
-use crate::config::CellConfig;
+use crate::config::{CellConfig, ForceBackend};
 use crate::ipc_arm::IpcArm;
-use crate::teleauto::{
-    CutCell, CutParams, CutRun, Driver, PerceivedPipe, PipeSource, run_cut_in, world_pipe,
-};
+use crate::measure::{MeasureRig, SensorDevices};
+use crate::teleauto::{CutCell, CutParams, CutRun, Driver, PerceivedPipe, run_cut_in, scene_pipe};
 use crate::telecollab::TelecollabError;
 
 /// A device over iceoryx2 failing during the cut: its error as the source,
@@ -77,18 +83,38 @@ fn lost(reason: String) -> TelecollabError {
     }
 }
 
-/// The pipe measured on this process's copy of the cell.
-struct Measured {
-    /// `world_from_base` the model was expressed with.
-    world_from_base: Isometry3<f64>,
-    model: PipeModel,
-    /// The copy's clock when the measurement ended.
-    until: Timestamp,
+/// Whether SIGINT/SIGTERM arrived (when the process's [`Ipc`] handles
+/// them), latched: [`ipc::termination_requested`] clears on reading. The
+/// cut checks it every lockstep cycle.
+#[must_use]
+pub fn stop_requested() -> bool {
+    static STOP: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+    if ipc::termination_requested() {
+        STOP.store(true, std::sync::atomic::Ordering::Relaxed);
+    }
+    STOP.load(std::sync::atomic::Ordering::Relaxed)
 }
 
-/// The daemon's cell as the cut's [`CutCell`]: its clock and truth over
-/// iceoryx2, one lockstep cycle at a time.
-struct IpcCutCell {
+/// The cut stopped by SIGINT/SIGTERM ([`stop_requested`]).
+fn interrupted() -> TelecollabError {
+    TelecollabError::Invalid {
+        what: "the cut",
+        reason: "interrupted (SIGINT/SIGTERM)".to_owned(),
+    }
+}
+
+fn bad_config(what: &'static str, e: impl core::fmt::Display) -> TelecollabError {
+    TelecollabError::Invalid {
+        what,
+        reason: e.to_string(),
+    }
+}
+
+/// The lockstep protocol from the controller's side: heartbeats, cycle
+/// done, the next cycle's safety state and ground truth. As a [`Pacer`]
+/// (the measurement's waits) it advances by whole daemon cycles; a failure
+/// there is kept (`failed`) and reported after the measurement.
+struct Lockstep {
     controller_id: u64,
     arm: String,
     period: Duration,
@@ -102,16 +128,19 @@ struct IpcCutCell {
     cycle: u64,
     /// The ground truth of the newest cycle seen.
     truth: Option<SimToolPoseMsg>,
-    local: SimCellHandle,
-    measured: Measured,
+    /// The first failure of a wait.
+    failed: Option<TelecollabError>,
 }
 
-impl IpcCutCell {
+impl Lockstep {
     /// Heartbeats (echoing the epoch while safe) until the daemon says
     /// this controller is armed; then in that cycle.
     fn arm(&mut self) -> Result<(), TelecollabError> {
         let started = Instant::now();
         loop {
+            if stop_requested() {
+                return Err(interrupted());
+            }
             if let Some(s) = self.safety.latest()? {
                 if s.state == SAFETY_ARMED && s.controller_id == self.controller_id {
                     self.cycle = s.cycle;
@@ -162,6 +191,9 @@ impl IpcCutCell {
 
     /// Done with this cycle: waits for the next one, heartbeats in it.
     fn next_cycle(&mut self) -> Result<(), TelecollabError> {
+        if stop_requested() {
+            return Err(interrupted());
+        }
         self.done
             .publish(CycleDoneMsg::new(self.controller_id, self.cycle))?;
         let started = Instant::now();
@@ -196,16 +228,191 @@ impl IpcCutCell {
         self.beat(0)?;
         self.fetch_truth()
     }
-}
 
-impl CutCell for IpcCutCell {
+    /// `dt` as a whole number of cycles.
+    fn cycles(&self, dt: Duration) -> Result<u128, TelecollabError> {
+        let p = self.period.as_nanos().max(1);
+        let n = dt.as_nanos() / p;
+        if n * p == dt.as_nanos() {
+            Ok(n)
+        } else {
+            Err(lost(format!(
+                "{dt:?} is not a whole number of cycles ({:?})",
+                self.period
+            )))
+        }
+    }
+
+    /// The cell clock: this cycle's instant.
     fn now(&self) -> Timestamp {
         self.truth
             .map_or(Timestamp::ZERO, |t| Timestamp::from_nanos(t.stamp_ns))
     }
+}
+
+impl Pacer for Lockstep {
+    /// Advances the daemon's cell by `dt` in whole cycles (the in-process
+    /// measurement steps its simulator by the same `dt`). After a failure
+    /// (kept in `failed`) it returns at once: the devices' next calls time
+    /// out, and the failure is reported when the measurement ends.
+    fn wait(&mut self, dt: Duration) {
+        if self.failed.is_some() {
+            return;
+        }
+        let n = match self.cycles(dt) {
+            Ok(n) => n,
+            Err(e) => {
+                self.failed = Some(e);
+                return;
+            }
+        };
+        for _ in 0..n {
+            if let Err(e) = self.next_cycle() {
+                self.failed = Some(e);
+                return;
+            }
+        }
+    }
+
+    fn now(&self) -> Timestamp {
+        Self::now(self)
+    }
+}
+
+/// The daemon's structured-light devices and arm joint states, opened
+/// from the config before the cell is armed (so that every state is here
+/// when the measurement starts).
+#[derive(Default)]
+struct IpcSensors {
+    pan_tilts: BTreeMap<String, IpcPanTilt>,
+    cameras: BTreeMap<String, IpcCamera>,
+    projectors: BTreeMap<String, IpcProjector>,
+    joints: BTreeMap<String, Newest<JointStatesMsg>>,
+}
+
+impl IpcSensors {
+    fn open(config: &CellConfig, ipc: &Ipc, at: &IpcCut) -> Result<Self, TelecollabError> {
+        let mut s = Self::default();
+        let id = at.controller_id;
+        for p in &config.pan_tilt {
+            let p = p.get_ref();
+            let limits = p.limits().map_err(|e| bad_config("pan/tilt limits", e))?;
+            s.pan_tilts.insert(
+                p.name().to_owned(),
+                IpcPanTilt::open(ipc, &at.cell, p.name(), id, limits, at.wait)?,
+            );
+        }
+        for p in &config.projector {
+            let p = p.get_ref();
+            let pattern = p
+                .pattern()
+                .map_err(|e| bad_config("projector pattern", e))?;
+            s.projectors.insert(
+                p.name().to_owned(),
+                IpcProjector::open(ipc, &at.cell, p.name(), id, pattern, at.wait)?,
+            );
+        }
+        for c in &config.camera {
+            let c = c.get_ref();
+            let k = c
+                .intrinsics()
+                .map_err(|e| bad_config("camera intrinsics", e))?;
+            // The format a camera starts in: GREY at its native size.
+            let format = FrameFormat::packed(PixelFormat::Grey8, k.width, k.height);
+            s.cameras.insert(
+                c.name().to_owned(),
+                IpcCamera::open(ipc, &at.cell, c.name(), id, (k, format), at.wait)?,
+            );
+        }
+        for a in &config.arm {
+            let name = a.get_ref().name();
+            let sub = ipc.subscriber(&ipc::service_name(&at.cell, name, "joint_states")?)?;
+            s.joints.insert(name.to_owned(), Newest::new(sub, at.wait));
+        }
+        Ok(s)
+    }
+}
+
+/// The daemon's devices as the measurement's [`MeasureRig`], paced by the
+/// lockstep cycles.
+struct IpcRig<'a> {
+    lockstep: &'a mut Lockstep,
+    devices: &'a mut IpcSensors,
+}
+
+fn missing(what: &str, name: &str) -> anyhow::Error {
+    anyhow::anyhow!("no {what} `{name}` in the config")
+}
+
+impl MeasureRig for IpcRig<'_> {
+    type PanTilt = IpcPanTilt;
+    type Camera = IpcCamera;
+    type Projector = IpcProjector;
+    type Pacer = Lockstep;
+
+    fn sensor(
+        &mut self,
+        unit: &str,
+        camera: &str,
+        projector: &str,
+    ) -> anyhow::Result<SensorDevices<'_, Self>> {
+        let d = &mut *self.devices;
+        Ok(SensorDevices {
+            pan_tilt: d
+                .pan_tilts
+                .get_mut(unit)
+                .ok_or_else(|| missing("pan/tilt unit", unit))?,
+            camera: d
+                .cameras
+                .get_mut(camera)
+                .ok_or_else(|| missing("camera", camera))?,
+            projector: d
+                .projectors
+                .get_mut(projector)
+                .ok_or_else(|| missing("projector", projector))?,
+            pacer: &mut *self.lockstep,
+        })
+    }
+
+    fn joint_positions(&mut self, arm: &str) -> anyhow::Result<Vec<f64>> {
+        let m = self
+            .devices
+            .joints
+            .get_mut(arm)
+            .ok_or_else(|| missing("arm", arm))?
+            .get()?;
+        let n = (m.count as usize).min(m.position.len());
+        Ok(m.position[..n].to_vec())
+    }
+
+    fn now(&self) -> Timestamp {
+        self.lockstep.now()
+    }
+
+    fn world_from_optical(&self, _camera: &str) -> anyhow::Result<Option<Isometry3<f64>>> {
+        // No ground truth of the cameras over iceoryx2.
+        Ok(None)
+    }
+}
+
+/// The daemon's cell as the cut's [`CutCell`]: its clock and truth over
+/// iceoryx2, one lockstep cycle at a time; the pipe measured through its
+/// devices.
+struct IpcCutCell {
+    lockstep: Lockstep,
+    sensors: IpcSensors,
+    source: PerceivedPipe,
+    scene: hotcell_sim::scene::Scene,
+}
+
+impl CutCell for IpcCutCell {
+    fn now(&self) -> Timestamp {
+        self.lockstep.now()
+    }
 
     fn tool_pose(&mut self, arm: &str) -> Result<Isometry3<f64>, TelecollabError> {
-        let Some(truth) = self.truth.filter(|_| arm == self.arm) else {
+        let l = &self.lockstep;
+        let Some(truth) = l.truth.filter(|_| arm == l.arm) else {
             return Err(TelecollabError::Missing {
                 what: "arm with a ground-truth service",
             });
@@ -219,29 +426,23 @@ impl CutCell for IpcCutCell {
     }
 
     fn world_pipe(&mut self, name: &str) -> Result<PipeModel, TelecollabError> {
-        world_pipe(&self.local, name)
+        scene_pipe(&self.scene, name)
     }
 
     fn pipe_model(
         &mut self,
         world_from_base: &Isometry3<f64>,
     ) -> Result<PipeModel, TelecollabError> {
-        if *world_from_base != self.measured.world_from_base {
-            return Err(lost(format!(
-                "the arm's base is at {world_from_base} in the daemon's cell, at {} in this process's copy",
-                self.measured.world_from_base
-            )));
+        let mut rig = IpcRig {
+            lockstep: &mut self.lockstep,
+            devices: &mut self.sensors,
+        };
+        let model = self.source.measure_with(&mut rig, world_from_base);
+        // A lost cycle explains whatever the measurement then reported.
+        match self.lockstep.failed.take() {
+            Some(e) => Err(e),
+            None => model,
         }
-        while self.now() < self.measured.until {
-            self.next_cycle()?;
-        }
-        if self.now() != self.measured.until {
-            return Err(lost(format!(
-                "the measurement ended at {:?}, between two cycles ({:?})",
-                self.measured.until, self.period
-            )));
-        }
-        Ok(self.measured.model)
     }
 
     fn inject(&mut self, _device: &str, _fault: FaultSpec) -> Result<(), TelecollabError> {
@@ -267,16 +468,14 @@ impl CutCell for IpcCutCell {
     }
 
     fn step(&mut self, dt: Duration) -> Result<(), TelecollabError> {
-        let p = self.period.as_nanos().max(1);
-        let n = dt.as_nanos() / p;
-        if n == 0 || n * p != dt.as_nanos() {
-            return Err(lost(format!(
+        let n = self.lockstep.cycles(dt).map_err(|_| {
+            lost(format!(
                 "the control period {dt:?} is not a whole number of cycles ({:?})",
-                self.period
-            )));
-        }
+                self.lockstep.period
+            ))
+        })?;
         for _ in 0..n {
-            self.next_cycle()?;
+            self.lockstep.next_cycle()?;
         }
         Ok(())
     }
@@ -291,16 +490,17 @@ pub struct IpcCut {
     /// heartbeat).
     pub controller_id: u64,
     /// Wall time the controller waits for the daemon's next cycle (and a
-    /// tare's confirmation) before giving up; also the devices'
-    /// staleness limit (the lockstep daemon publishes every cycle).
+    /// tare's confirmation, a command's acknowledgement, a grab's image)
+    /// before giving up; also the devices' staleness limit (the lockstep
+    /// daemon publishes every cycle).
     pub wait: Duration,
 }
 
 /// Runs the teleautonomy cut of `params` out of process against the
 /// `hotcell run --lockstep --sim-control` daemon of `config`'s cell
-/// (module docs): measures the pipe on this process's copy of the cell,
-/// arms the daemon's cell and runs the cut to the end on its arm and wrist
-/// sensor over iceoryx2.
+/// (module docs): arms the daemon's cell, measures the pipe through its
+/// structured-light devices and runs the cut to the end on its arm and
+/// wrist sensor, all over iceoryx2.
 ///
 /// # Errors
 /// [`TelecollabError`]: the config's arm or sensor missing, the
@@ -312,46 +512,42 @@ pub fn run_cut_over_ipc(
     at: &IpcCut,
     params: &CutParams,
 ) -> Result<CutRun, TelecollabError> {
-    // This process's copy of the cell, brought to where the in-process
-    // cut measures (wrist sensor tared, arm enabled, the same reads).
-    let local = build_sim(config)?;
-    let sim = local.sim().clone();
-    let mut local_sensor = local.monitored_force_sensor(&params.wrist_sensor)?;
-    local_sensor.tare().map_err(|e| TelecollabError::Invalid {
-        what: "wrist sensor tare",
-        reason: e.to_string(),
-    })?;
-    let range = local_sensor.range();
-    let mut local_arm = sim.arm(&params.arm)?;
-    let chain = local_arm.model().clone();
-    let limits = local_arm.joint_limits();
-    local_arm.enable()?;
-    let mut js = vec![
-        JointState {
-            stamp: Timestamp::ZERO,
-            position: 0.0,
-            velocity: 0.0,
-            effort: 0.0,
-        };
-        limits.len()
-    ];
-    local_arm.joint_states(&mut js)?;
-    let q: Vec<f64> = js.iter().map(|s| s.position).collect();
-    let base_from_tool0 = chain.forward(&q).map_err(|e| TelecollabError::Invalid {
-        what: "arm model",
-        reason: e.to_string(),
-    })?;
-    let world_from_base = sim.arm_tool_pose(&params.arm)? * base_from_tool0.inverse();
-    let source = PerceivedPipe {
-        config: config.clone(),
-        sensor: None,
-    };
-    let model = source.pipe_model(&local, &world_from_base)?;
-    let measured = Measured {
-        world_from_base,
-        model,
-        until: sim.now(),
-    };
+    // The arm's model and limits, the wrist sensor's range and the scene:
+    // the config's (the daemon's simulator is built from the same).
+    let arm_config = config
+        .arm
+        .iter()
+        .map(|a| a.get_ref())
+        .find(|a| a.name() == params.arm)
+        .ok_or(TelecollabError::Missing { what: "arm" })?;
+    let chain = arm_config
+        .chain()
+        .map_err(|e| bad_config("arm model", config.locate(e)))?;
+    let limits = arm_config
+        .joints
+        .get_ref()
+        .iter()
+        .map(|j| j.get_ref().limits())
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| bad_config("joint limits", config.locate(e)))?;
+    let range = config
+        .force_sensor
+        .iter()
+        .map(|f| f.get_ref())
+        .find(|f| f.name() == params.wrist_sensor)
+        .and_then(|f| match f.backend.get_ref() {
+            ForceBackend::Sim(p) => Some(Wrench::from_parts(
+                Vector3::repeat(p.force_range),
+                Vector3::repeat(p.torque_range),
+            )),
+            _ => None,
+        })
+        .ok_or(TelecollabError::Missing {
+            what: "simulated wrist sensor",
+        })?;
+    let scene = config
+        .scene_geometry()
+        .map_err(|e| bad_config("scene", config.locate(e)))?;
 
     let svc = |device: &str, stream: &str| ipc::service_name(&at.cell, device, stream);
     let period = config
@@ -377,24 +573,32 @@ pub fn run_cut_over_ipc(
         range,
         at.wait,
     )?;
+    let sensors = IpcSensors::open(config, ipc, at)?;
     let mut cell = IpcCutCell {
-        controller_id: at.controller_id,
-        arm: params.arm.clone(),
-        period,
-        wait: at.wait,
-        safety: ipc.subscriber(&svc("daemon", "safety")?)?,
-        heartbeat: ipc.publisher(&svc("controller", "heartbeat")?)?,
-        done: ipc.publisher(&svc("controller", "cycle_done")?)?,
-        truth_sub: ipc.subscriber(&svc(&params.arm, "sim_tool_pose")?)?,
-        heartbeats: 0,
-        cycle: 0,
-        truth: None,
-        local,
-        measured,
+        lockstep: Lockstep {
+            controller_id: at.controller_id,
+            arm: params.arm.clone(),
+            period,
+            wait: at.wait,
+            safety: ipc.subscriber(&svc("daemon", "safety")?)?,
+            heartbeat: ipc.publisher(&svc("controller", "heartbeat")?)?,
+            done: ipc.publisher(&svc("controller", "cycle_done")?)?,
+            truth_sub: ipc.subscriber(&svc(&params.arm, "sim_tool_pose")?)?,
+            heartbeats: 0,
+            cycle: 0,
+            truth: None,
+            failed: None,
+        },
+        sensors,
+        source: PerceivedPipe {
+            config: config.clone(),
+            sensor: None,
+        },
+        scene,
     };
-    cell.arm()?;
+    cell.lockstep.arm()?;
     let params = CutParams {
-        record: None,
+        record: params.record.clone(),
         ..params.clone()
     };
     let run = run_cut_in(
@@ -404,10 +608,20 @@ pub fn run_cut_over_ipc(
         &params,
         &mut arm,
         &mut sensor,
-    )?;
+    );
+    if run.is_err() && stop_requested() {
+        // Interrupted: the arm held (zero joint velocity) in the cycle the
+        // daemon runs next, then no more commands.
+        let l = &cell.lockstep;
+        let _ = hotcell_hal::servo::Arm::quick_stop(&mut arm);
+        let _ = l.done.publish(CycleDoneMsg::new(l.controller_id, l.cycle));
+        return Err(interrupted());
+    }
+    let run = run?;
     // Done with the last cycle; the daemon goes on without this
     // controller (its heartbeat deadline puts the cell in its safe state).
-    cell.done
-        .publish(CycleDoneMsg::new(cell.controller_id, cell.cycle))?;
+    let l = &cell.lockstep;
+    l.done
+        .publish(CycleDoneMsg::new(l.controller_id, l.cycle))?;
     Ok(run)
 }

@@ -55,9 +55,7 @@ use hotcell_sim::{OperatorIntent, SimArm, SimCylinder, SimError, SimForceSensor,
 use nalgebra::{Isometry3, Point3, Translation3, Unit, UnitQuaternion, Vector3};
 
 use crate::cell::{SimCellHandle, build_sim};
-use crate::config::{
-    CellConfig, CobotBackend, ConfigError, MeasuresConfig, ToolConfig, ValueError,
-};
+use crate::config::{CellConfig, ConfigError, MeasuresConfig, ToolConfig, ValueError};
 
 /// The control period: the handle sensor's 1 kHz.
 pub const DT: Duration = Duration::from_millis(1);
@@ -216,11 +214,19 @@ impl SlipTally {
 }
 
 /// The cobot controller's config and the cobot's initial pose, from the
-/// cell config alone (what [`CobotRig::new`] builds its controller with).
+/// cell config's `[cobot]` alone, whatever its backend (what
+/// [`CobotRig::new`] builds its controller with, `hotcell control … cobot`
+/// runs on a real cobot and `hotcell replay` rebuilds from a tape's
+/// config): the platform's `geometry`, `initial_pose`, `admittance`, the
+/// `steering_limits` and `cylinder_limits`, and the backend's
+/// `cylinder_radius` (the transmission). The handle sensor may repeat its
+/// sample for its `monitor.max_age` in control periods (`physics_step`,
+/// rounded, at least 1; 5 without a `cobot-handle` sensor) before a tick
+/// fails stale: the bound the daemon's monitor of the same sensor keeps.
 ///
 /// # Errors
-/// [`TelecollabError::Missing`] without a simulated cobot; the config's
-/// value errors, located.
+/// [`TelecollabError::Missing`] without a `[cobot]`; the config's value
+/// errors, located.
 pub fn cobot_controller(
     config: &CellConfig,
 ) -> Result<(CobotConfig, Isometry3<f64>), TelecollabError> {
@@ -229,20 +235,33 @@ pub fn cobot_controller(
         .as_ref()
         .ok_or(TelecollabError::Missing { what: "[cobot]" })?
         .get_ref();
-    let CobotBackend::Sim(params) = *cobot.backend.get_ref() else {
-        return Err(TelecollabError::Missing {
-            what: "a simulated [cobot]",
-        });
-    };
+    let cylinder_radius = cobot.backend.get_ref().cylinder_radius();
     let loc = |e: ValueError| config.locate(e);
     let geometry = cobot.geometry().map_err(loc)?;
     let steering = cobot.steering_limits().map_err(loc)?;
     let cylinder_limits = cobot.cylinder_limits().map_err(loc)?;
+    let period = config.physics_step().map_err(loc)?.as_secs_f64();
+    let max_stale_ticks = match config
+        .force_sensor
+        .iter()
+        .map(|s| s.get_ref())
+        .find(|s| *s.measures.get_ref() == MeasuresConfig::CobotHandle)
+    {
+        Some(s) => {
+            let monitor = s.monitor.get_ref();
+            // Validated: max_age in (0, 3600] s.
+            monitor.detector().map_err(loc)?;
+            let ticks = (*monitor.max_age.get_ref() / period).round();
+            // In [1, u32::MAX]: the cast saturates nothing.
+            ticks.clamp(1.0, f64::from(u32::MAX)) as u32
+        }
+        None => 5,
+    };
     let ctl_config = CobotConfig {
         geometry,
-        cvt: CvtConfig::from_limits(params.cylinder_radius, &steering, &cylinder_limits),
+        cvt: CvtConfig::from_limits(cylinder_radius, &steering, &cylinder_limits),
         admittance: cobot.admittance().map_err(loc)?,
-        max_stale_ticks: 5,
+        max_stale_ticks,
     };
     let home = cobot.initial_pose().map_err(loc)?;
     Ok((ctl_config, home))
@@ -1732,4 +1751,62 @@ pub fn arm_teleop_approach(
         joint_speed_max_fraction: speed,
         path,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::cobot_controller;
+    use crate::config;
+
+    const REAL_CELL: &str = include_str!("../config/example-real-cell.toml");
+    const REAL_BACKEND: &str = r#"backend = { kind = "canopen", interface = "can-cobot""#;
+
+    /// The real cell's cobot (CiA 402 drives over CANopen) has the same
+    /// controller as the same cobot simulated: geometry, transmission,
+    /// admittance, staleness and home all come from `[cobot]`.
+    #[test]
+    fn the_controller_of_a_real_cobot_is_its_simulated_twins() {
+        let real = config::parse(REAL_CELL, "config/example-real-cell.toml").unwrap();
+        let line = REAL_CELL
+            .lines()
+            .find(|l| l.starts_with(REAL_BACKEND))
+            .unwrap();
+        let sim_text = REAL_CELL.replace(
+            line,
+            r#"backend = { kind = "sim", cylinder_radius = 0.02 }"#,
+        );
+        let sim = config::parse(&sim_text, "sim.toml").unwrap();
+        let (r, r_home) = cobot_controller(&real).unwrap();
+        let (s, s_home) = cobot_controller(&sim).unwrap();
+        assert_eq!(r.cvt.cylinder_radius, 0.02);
+        // monitor max_age 0.005 s at a 1 ms physics step.
+        assert_eq!(r.max_stale_ticks, 5);
+        assert_eq!(r, s);
+        assert_eq!(r_home, s_home);
+        // Another radius on the real backend is the controller's.
+        let wider = config::parse(
+            &REAL_CELL.replace("cylinder_radius = 0.02, eds", "cylinder_radius = 0.03, eds"),
+            "wider.toml",
+        )
+        .unwrap();
+        assert_eq!(
+            cobot_controller(&wider).unwrap().0.cvt.cylinder_radius,
+            0.03
+        );
+    }
+
+    /// The handle sensor's `monitor.max_age` in control periods is the
+    /// controller's staleness bound.
+    #[test]
+    fn the_staleness_bound_is_the_handle_monitors_max_age() {
+        let text = REAL_CELL.replace(
+            "name = \"cobot-handle-ft\"\nmeasures = \"cobot-handle\"\nmonitor = { max_age = 0.005,",
+            "name = \"cobot-handle-ft\"\nmeasures = \"cobot-handle\"\nmonitor = { max_age = 0.05,",
+        );
+        assert_ne!(text, REAL_CELL);
+        let c = config::parse(&text, "slow.toml").unwrap();
+        assert_eq!(cobot_controller(&c).unwrap().0.max_stale_ticks, 50);
+    }
 }

@@ -13,6 +13,7 @@ use hotcell_runtime::ipc::{
     self, ARM_MODE_VELOCITY, ArmCommandMsg, HeartbeatMsg, Ipc, JointStatesMsg, SAFETY_ARMED,
     SAFETY_SAFE, SafetyStateMsg,
 };
+use hotcell_runtime::ipc::{LOOP_LOCKSTEP, LoopStatsMsg};
 use hotcell_runtime::supervisor::SafeReason;
 
 /// The environment variable that turns the ignored `controller_process`
@@ -406,6 +407,12 @@ fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
             tripped.text()
         );
         assert!(tripped.text().contains(device), "{}", tripped.text());
+        // The device's own error text travels with the safe state.
+        let error = tripped.error();
+        assert!(
+            error.starts_with(&format!("`{device}`: ")) && error.len() > device.len() + 4,
+            "{error}"
+        );
         let status = Command::new(env!("CARGO_BIN_EXE_hotcell"))
             .args(["status", "--name", &cell])
             .output()
@@ -415,6 +422,9 @@ fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
             st.contains("safety: SAFE") && st.contains(reason.as_str()) && st.contains(device),
             "{st}"
         );
+        // (The controller keeps asking to arm: a later trip's error may
+        // be the one printed, of the same device.)
+        assert!(st.contains(&format!("\nerror: `{device}`: ")), "{st}");
         drop(reap);
         let recorded = stop_daemon(daemon, &mut out);
         assert!(recorded.contains("(0 dropped)"), "{recorded}");
@@ -899,6 +909,32 @@ fn in_lockstep_the_out_of_process_cobot_controller_matches_the_in_process_run_ex
         "{}",
         tripped.text()
     );
+    // The loop statistics measured the controller: a wait per tick it
+    // answered, and the wait it never answered once it had ended.
+    let stats = ipc
+        .subscriber::<LoopStatsMsg>(&ipc::service_name(&cell, "daemon", "loop_stats").unwrap())
+        .unwrap();
+    let st = wait_for("the loop statistics after the trip", || {
+        stats.latest().unwrap().filter(|m| m.cycle > tripped.cycle)
+    });
+    assert_eq!(st.mode, LOOP_LOCKSTEP);
+    assert!(st.samples >= (SETTLE_TICKS + PUSH_TICKS) as u64, "{st:?}");
+    assert!(st.misses >= 1 && st.misses < st.samples, "{st:?}");
+    assert!(
+        st.p50_ns > 0 && st.p50_ns <= st.p99_ns && st.p99_ns <= st.max_ns,
+        "{st:?}"
+    );
+    let status = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args(["status", "--name", &cell])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        said.contains("in lockstep with the controller")
+            && said.contains("controller wait per cycle: p50 ")
+            && said.contains(" cycles waited for"),
+        "{said}"
+    );
     let daemon = reap.0.pop().unwrap();
     let _ = stop_or_kill(daemon, &mut out);
 }
@@ -1317,9 +1353,11 @@ fn metric_bits(m: &hotcell::teleauto::CutMetrics) -> Vec<(&'static str, u64)> {
 /// wrist sensor, the controller child builds the same controller on
 /// `IpcArm` + `IpcForceSensor` (`hotcell::teleauto_ipc`) and cuts to the
 /// end; every figure equals the in-process run's on the same seed, bit for
-/// bit. (The pipe is measured in the child on its own copy of the cell,
-/// the same seed's simulated measurement; the truth the figures are
-/// scored against is the daemon's `arm/sim_tool_pose`.)
+/// bit. The child runs no simulator: it measures the pipe through the
+/// daemon (the inspection scan on `IpcPanTilt`, `IpcProjector` and
+/// `IpcCamera`, paced by the lockstep cycles, the images rendered by the
+/// daemon's simulator); the truth the figures are scored against is the
+/// daemon's `arm/sim_tool_pose` and the config's scene.
 #[test]
 fn in_lockstep_the_out_of_process_teleautonomy_cut_matches_the_in_process_run_exactly() {
     let _serial = serial();

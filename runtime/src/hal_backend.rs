@@ -25,8 +25,10 @@
 //!   `<camera>/{grab,image}`: a command is checked (NaN →
 //!   [`ErrorKind::InvalidCommand`], outside the travel →
 //!   [`ErrorKind::OutOfRange`]), sent, and the call returns when the
-//!   daemon's state acknowledges it (`command_sequence`), as a device call
-//!   returns in process; a grab returns the frame read in place in the
+//!   daemon's state acknowledges it (`command_controller_id` and
+//!   `command_sequence` both this client's: a restarted controller never
+//!   takes its predecessor's acknowledgement), as a device call returns in
+//!   process; a grab returns the frame read in place in the
 //!   shared-memory sample. Limits, pattern and intrinsics come from the
 //!   cell config.
 //! - The arm over `<arm>/joint_states` and `<arm>/command` is in the
@@ -218,10 +220,21 @@ impl<T: ipc::Message> Newest<T> {
     /// [`IpcDeviceError::Stale`] when the newest is older than the limit,
     /// [`IpcDeviceError::Ipc`] for a transport or contract failure.
     pub fn get(&mut self) -> Result<T, IpcDeviceError> {
+        self.get_ref().copied()
+    }
+
+    /// As [`Newest::get`], the message left in place (no copy of it).
+    ///
+    /// # Errors
+    /// As [`Newest::get`].
+    pub fn get_ref(&mut self) -> Result<&T, IpcDeviceError> {
+        // One clock read per call: a message that arrived in this call is
+        // zero old (its arrival stamp is the staleness reference later).
         if let Some(m) = self.sub.latest()? {
-            self.last = Some((m, Instant::now()));
+            let (m, _) = self.last.insert((m, Instant::now()));
+            return Ok(m);
         }
-        match self.last {
+        match &self.last {
             None => Err(IpcDeviceError::NoData {
                 service: self.sub.name().to_owned(),
             }),
@@ -625,7 +638,10 @@ impl IpcPanTilt {
             pair.tilt,
         ))?;
         let limit = self.newest.stale_after;
-        let m = await_reply(&mut self.newest, limit, |m| m.command_sequence == seq)?;
+        let id = self.controller_id;
+        let m = await_reply(&mut self.newest, limit, |m| {
+            m.command_controller_id == id && m.command_sequence == seq
+        })?;
         if m.command_error == COMMAND_APPLIED {
             Ok(())
         } else {
@@ -727,7 +743,10 @@ impl Projector for IpcProjector {
         self.command_pub
             .publish(ProjectorCommandMsg::new(self.controller_id, seq, on))?;
         let limit = self.newest.stale_after;
-        let m = await_reply(&mut self.newest, limit, |m| m.command_sequence == seq)?;
+        let id = self.controller_id;
+        let m = await_reply(&mut self.newest, limit, |m| {
+            m.command_controller_id == id && m.command_sequence == seq
+        })?;
         if m.command_error == COMMAND_APPLIED {
             Ok(())
         } else {
@@ -887,6 +906,29 @@ mod tests {
 
     fn cell() -> String {
         format!("hal-backend-{}", std::process::id())
+    }
+
+    #[test]
+    fn newest_drains_to_the_newest_and_ages_from_its_arrival() {
+        let ipc = Ipc::new(false).unwrap();
+        let name = ipc::service_name(&cell(), "newest", "states").unwrap();
+        let publisher = ipc.publisher::<WheelStatesMsg>(&name).unwrap();
+        let mut newest = Newest::new(
+            ipc.subscriber::<WheelStatesMsg>(&name).unwrap(),
+            Duration::ZERO,
+        );
+        let e = newest.get_ref().unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+        for cycle in 1..=3 {
+            publisher.publish(WheelStatesMsg::empty(cycle)).unwrap();
+        }
+        // Arrived in this call: zero old, fresh even with a zero limit.
+        assert_eq!(newest.get_ref().unwrap().cycle, 3);
+        std::thread::sleep(Duration::from_millis(1));
+        let e = newest.get().unwrap_err();
+        assert_eq!(e.kind(), ErrorKind::Stale, "{e}");
+        publisher.publish(WheelStatesMsg::empty(4)).unwrap();
+        assert_eq!(newest.get().unwrap().cycle, 4);
     }
 
     #[test]
@@ -1070,7 +1112,9 @@ mod tests {
                 velocity: PanTiltPair::default(),
                 settled: true,
             };
-            states.publish(PanTiltStateMsg::new(1, &st, 0, 0)).unwrap();
+            states
+                .publish(PanTiltStateMsg::new(1, &st, (0, 0), 0))
+                .unwrap();
             ready_tx.send(()).unwrap();
             let started = Instant::now();
             let mut seen = Vec::new();
@@ -1086,7 +1130,12 @@ mod tests {
                         ipc::COMMAND_FAILED
                     };
                     states
-                        .publish(PanTiltStateMsg::new(2, &st, c.sequence, error))
+                        .publish(PanTiltStateMsg::new(
+                            2,
+                            &st,
+                            (c.controller_id, c.sequence),
+                            error,
+                        ))
                         .unwrap();
                     seen.push((c.op, c.sequence));
                 }
@@ -1150,5 +1199,115 @@ mod tests {
         )
         .unwrap();
         assert_eq!(cam.capture().unwrap_err().kind(), ErrorKind::Timeout);
+    }
+
+    #[test]
+    fn an_acknowledgement_of_another_controller_is_not_taken() {
+        // A controller restarted (a new id, its sequence from 1 again)
+        // finds its predecessor's acknowledgement of the same sequence in
+        // the state stream: it waits for its own.
+        let ipc = Ipc::new(false).unwrap();
+        let cell = format!("{}-stale-ack", cell());
+        let (old, new) = (8, 9);
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let daemon_cell = cell.clone();
+        let daemon = std::thread::spawn(move || {
+            let ipc = Ipc::new(false).unwrap();
+            let svc = |d: &str, s: &str| ipc::service_name(&daemon_cell, d, s).unwrap();
+            let pt_commands = ipc
+                .subscriber::<PanTiltCommandMsg>(&svc("pt", "command"))
+                .unwrap();
+            let pt_states = ipc
+                .publisher::<PanTiltStateMsg>(&svc("pt", "state"))
+                .unwrap();
+            let pr_commands = ipc
+                .subscriber::<ProjectorCommandMsg>(&svc("beam", "command"))
+                .unwrap();
+            let pr_states = ipc
+                .publisher::<ProjectorStateMsg>(&svc("beam", "state"))
+                .unwrap();
+            let st = PanTiltState {
+                stamp: Timestamp::from_nanos(10),
+                position: PanTiltPair::new(0.0, 0.0),
+                velocity: PanTiltPair::default(),
+                settled: true,
+            };
+            ready_tx.send(()).unwrap();
+            let started = Instant::now();
+            let mut seen = Vec::new();
+            while seen.len() < 4 {
+                assert!(started.elapsed() < Duration::from_secs(10), "{seen:?}");
+                let _ = pt_states.update_connections();
+                let _ = pr_states.update_connections();
+                // Each command is answered twice, in this order: first the
+                // old controller's acknowledgement of the same sequence
+                // (applied), then the new one's (the first failed, the
+                // second applied).
+                let own = |n: usize| {
+                    if n == 0 {
+                        ipc::COMMAND_FAILED
+                    } else {
+                        ipc::COMMAND_APPLIED
+                    }
+                };
+                if let Some(c) = pt_commands.next().unwrap() {
+                    let n = seen.iter().filter(|s: &&(u32, u64, u64)| s.0 == 1).count();
+                    for (who, error) in [(old, ipc::COMMAND_APPLIED), (c.controller_id, own(n))] {
+                        pt_states
+                            .publish(PanTiltStateMsg::new(2, &st, (who, c.sequence), error))
+                            .unwrap();
+                    }
+                    seen.push((1, c.controller_id, c.sequence));
+                }
+                if let Some(c) = pr_commands.next().unwrap() {
+                    let n = seen.iter().filter(|s| s.0 == 2).count();
+                    for (who, error) in [(old, ipc::COMMAND_APPLIED), (c.controller_id, own(n))] {
+                        pr_states
+                            .publish(ProjectorStateMsg::new(
+                                2,
+                                20,
+                                c.enabled != 0,
+                                (who, c.sequence),
+                                error,
+                            ))
+                            .unwrap();
+                    }
+                    seen.push((2, c.controller_id, c.sequence));
+                }
+                std::thread::sleep(Duration::from_micros(100));
+            }
+            seen
+        });
+        ready.recv().unwrap();
+        let stale = Duration::from_secs(5);
+        let limits = PanTiltLimits {
+            pan: Bounds::try_new(-1.0, 1.0).unwrap(),
+            tilt: Bounds::try_new(-0.5, 0.5).unwrap(),
+            max_speed: PanTiltPair::new(2.0, 2.0),
+            max_acceleration: PanTiltPair::new(4.0, 4.0),
+        };
+        let mut unit = IpcPanTilt::open(&ipc, &cell, "pt", new, limits, stale).unwrap();
+        let k = CameraIntrinsics::try_new(64, 48, 50.0, 50.0, 32.0, 24.0).unwrap();
+        let pattern = BeamPattern::grid(2, 2, 10.0, k).unwrap();
+        let mut beam = IpcProjector::open(&ipc, &cell, "beam", new, pattern, stale).unwrap();
+        // Taking the old controller's "applied" would make these succeed.
+        let e = unit.move_to(PanTiltPair::new(0.2, -0.1)).unwrap_err();
+        assert!(
+            matches!(e, IpcDeviceError::Failed { sequence: 1, .. }),
+            "{e}"
+        );
+        let e = beam.set_enabled(true).unwrap_err();
+        assert!(
+            matches!(e, IpcDeviceError::Failed { sequence: 1, .. }),
+            "{e}"
+        );
+        // Its own acknowledgements of the next commands are taken.
+        unit.halt().unwrap();
+        beam.set_enabled(false).unwrap();
+        let seen = daemon.join().unwrap();
+        assert_eq!(
+            seen,
+            vec![(1, new, 1), (2, new, 1), (1, new, 2), (2, new, 2)]
+        );
     }
 }

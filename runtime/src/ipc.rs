@@ -33,6 +33,8 @@ pub const MAX_JOINTS: usize = 8;
 pub const MAX_WHEELS: usize = 6;
 /// Bytes of the safety-state text (UTF-8, NUL-padded).
 pub const SAFETY_TEXT_LEN: usize = 160;
+/// Bytes of the `error` of a [`SafetyStateMsg`].
+pub const SAFETY_ERROR_LEN: usize = 192;
 
 /// Service setting: publishers per service.
 pub const MAX_PUBLISHERS: usize = 4;
@@ -364,6 +366,52 @@ message!(
 impl SimToolPoseMsg {
     /// The pose `[x, y, z]`, `[i, j, k, w]` at `cycle`, cell clock
     /// `stamp_ns`.
+    #[must_use]
+    pub fn new(cycle: u64, stamp_ns: u64, translation: [f64; 3], rotation: [f64; 4]) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            cycle,
+            stamp_ns,
+            translation,
+            rotation,
+        }
+    }
+}
+
+/// An arm's tool pose (`<arm>/tool_pose`), published with every joint
+/// states message of a real or simulated cell: the forward kinematics of
+/// the measured joint positions through the cell config's model
+/// (`world_from_base`, DH chain, `flange_from_tool`) — what the daemon
+/// measures, unlike [`SimToolPoseMsg`].
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::ToolPose")]
+pub struct ToolPoseMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<ToolPoseMsg>()` (80).
+    pub size: u32,
+    /// The daemon cycle that published it (that of its joint states).
+    pub cycle: u64,
+    /// When the joint states were measured, ns on the cell clock.
+    pub stamp_ns: u64,
+    /// `world_from_tool` translation, m.
+    pub translation: [f64; 3],
+    /// `world_from_tool` rotation, unit quaternion `[i, j, k, w]`.
+    pub rotation: [f64; 4],
+}
+message!(
+    ToolPoseMsg,
+    1,
+    "hotcell::ToolPose",
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 translation: [f64; 3]\n48 rotation: [f64; 4]\n"
+);
+
+impl ToolPoseMsg {
+    /// The pose `[x, y, z]`, `[i, j, k, w]` at `cycle`, of joints
+    /// measured at `stamp_ns`.
     #[must_use]
     pub fn new(cycle: u64, stamp_ns: u64, translation: [f64; 3], rotation: [f64; 4]) -> Self {
         let (version, size) = header::<Self>();
@@ -719,41 +767,59 @@ impl EStopMsg {
     }
 }
 
+/// [`LoopStatsMsg::mode`]: the free-running loop (`hotcell run`): the
+/// distribution is each tick's lateness behind its absolute deadline,
+/// `misses` the ticks skipped because their deadline had passed.
+pub const LOOP_FREE_RUNNING: u32 = 1;
+/// [`LoopStatsMsg::mode`]: the lockstep loop (`hotcell run --lockstep`):
+/// the cell clock waits for the controller, so nothing is late; the
+/// distribution is, per cycle an armed controller was waited for, the wall
+/// time from the cycle's go (its safety state published) to the
+/// controller's `cycle_done`; `misses` the cycles it did not answer within
+/// `--lockstep-timeout` (the loop then went on in real time).
+pub const LOOP_LOCKSTEP: u32 = 2;
+
 /// The daemon loop's statistics (`daemon/loop_stats`).
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::LoopStats")]
 pub struct LoopStatsMsg {
-    /// Layout version (1).
+    /// Layout version (2).
     pub version: u32,
-    /// `size_of::<LoopStatsMsg>()` (72).
+    /// `size_of::<LoopStatsMsg>()` (80).
     pub size: u32,
     /// The cycle it was published at.
     pub cycle: u64,
     /// The loop period, ns.
     pub period_ns: u64,
-    /// Ticks recorded.
+    /// Ticks (cycles) recorded.
     pub samples: u64,
-    /// Median lateness, ns.
+    /// Median, ns (lateness or controller wait, by `mode`).
     pub p50_ns: u64,
-    /// 99th-percentile lateness, ns.
+    /// 99th percentile, ns.
     pub p99_ns: u64,
-    /// 99.9th-percentile lateness, ns.
+    /// 99.9th percentile, ns.
     pub p999_ns: u64,
-    /// Largest lateness, ns.
+    /// Largest, ns.
     pub max_ns: u64,
-    /// Ticks missed.
+    /// Ticks missed (free-running) or lockstep timeouts.
     pub misses: u64,
+    /// [`LOOP_FREE_RUNNING`] or [`LOOP_LOCKSTEP`]: what the distribution
+    /// measures.
+    pub mode: u32,
+    /// Zero.
+    pub reserved: u32,
 }
 message!(
     LoopStatsMsg,
-    1,
+    2,
     "hotcell::LoopStats",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 period_ns: u64\n24 samples: u64\n32 p50_ns: u64\n40 p99_ns: u64\n48 p999_ns: u64\n56 max_ns: u64\n64 misses: u64\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 period_ns: u64\n24 samples: u64\n32 p50_ns: u64\n40 p99_ns: u64\n48 p999_ns: u64\n56 max_ns: u64\n64 misses: u64\n72 mode: u32\n76 reserved: u32\n"
 );
 
 impl LoopStatsMsg {
-    /// A message for `summary`.
+    /// A message for `summary` of the free-running loop
+    /// ([`LOOP_FREE_RUNNING`]).
     #[must_use]
     pub fn new(cycle: u64, period_ns: u64, s: &crate::stats::LatencySummary) -> Self {
         let (version, size) = header::<Self>();
@@ -768,7 +834,17 @@ impl LoopStatsMsg {
             p999_ns: s.p999,
             max_ns: s.max,
             misses: s.misses,
+            mode: LOOP_FREE_RUNNING,
+            reserved: 0,
         }
+    }
+
+    /// The same, measuring what `mode` says ([`LOOP_LOCKSTEP`]: the
+    /// controller's wait per cycle).
+    #[must_use]
+    pub const fn with_mode(mut self, mode: u32) -> Self {
+        self.mode = mode;
+        self
     }
 }
 
@@ -776,19 +852,23 @@ impl LoopStatsMsg {
 pub const SAFETY_SAFE: u32 = 0;
 /// Safety state: armed (a controller is in charge).
 pub const SAFETY_ARMED: u32 = 1;
+/// Safety state: arming: a controller armed the cell and its drives are
+/// being enabled (nothing is commanded yet; [`SAFETY_ARMED`] follows once
+/// every drive is enabled, the safe state if one fails).
+pub const SAFETY_ARMING: u32 = 2;
 
 /// The safety state (`daemon/safety`), every cycle.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::SafetyState")]
 pub struct SafetyStateMsg {
-    /// Layout version (1).
+    /// Layout version (2).
     pub version: u32,
-    /// `size_of::<SafetyStateMsg>()` (208).
+    /// `size_of::<SafetyStateMsg>()` (400).
     pub size: u32,
     /// The cycle it was published at.
     pub cycle: u64,
-    /// [`SAFETY_SAFE`] or [`SAFETY_ARMED`].
+    /// [`SAFETY_SAFE`], [`SAFETY_ARMING`] or [`SAFETY_ARMED`].
     pub state: u32,
     /// The latched reason's code ([`crate::supervisor::SafeReason`]), 0
     /// while armed.
@@ -803,13 +883,37 @@ pub struct SafetyStateMsg {
     pub controller_id: u64,
     /// The reason's text, UTF-8, NUL-padded.
     pub text: [u8; SAFETY_TEXT_LEN],
+    /// While safe: the text of the error(s) that tripped the cell (the
+    /// devices' own, `` `device`: error ``, `; `-separated), UTF-8,
+    /// NUL-padded, cut at [`SAFETY_ERROR_LEN`] bytes; empty for a trip
+    /// without a device error (heartbeat, E-stop, shutdown) and while
+    /// armed.
+    pub error: [u8; SAFETY_ERROR_LEN],
 }
 message!(
     SafetyStateMsg,
-    1,
+    2,
     "hotcell::SafetyState",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 state: u32\n20 reason: u32\n24 since_cycle: u64\n32 epoch: u32\n36 reserved: u32\n40 controller_id: u64\n48 text: [u8; 160]\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 state: u32\n20 reason: u32\n24 since_cycle: u64\n32 epoch: u32\n36 reserved: u32\n40 controller_id: u64\n48 text: [u8; 160]\n208 error: [u8; 192]\n"
 );
+
+/// `src` into a NUL-padded field, cut at a character boundary to fit.
+fn fixed_text<const N: usize>(src: &str) -> [u8; N] {
+    let mut t = [0u8; N];
+    let mut n = src.len().min(N);
+    while !src.is_char_boundary(n) {
+        n -= 1;
+    }
+    t[..n].copy_from_slice(&src.as_bytes()[..n]);
+    t
+}
+
+/// A NUL-padded field's text, up to the first NUL (invalid UTF-8 is
+/// replaced).
+fn field_text(field: &[u8]) -> String {
+    let end = field.iter().position(|b| *b == 0).unwrap_or(field.len());
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
 
 impl SafetyStateMsg {
     /// A message; `text` is cut at a character boundary to fit.
@@ -824,12 +928,6 @@ impl SafetyStateMsg {
         text: &str,
     ) -> Self {
         let (version, size) = header::<Self>();
-        let mut t = [0u8; SAFETY_TEXT_LEN];
-        let mut n = text.len().min(SAFETY_TEXT_LEN);
-        while !text.is_char_boundary(n) {
-            n -= 1;
-        }
-        t[..n].copy_from_slice(&text.as_bytes()[..n]);
         Self {
             version,
             size,
@@ -840,19 +938,30 @@ impl SafetyStateMsg {
             epoch,
             reserved: 0,
             controller_id,
-            text: t,
+            text: fixed_text(text),
+            error: [0; SAFETY_ERROR_LEN],
         }
+    }
+
+    /// The same with the error text `error` (cut at a character boundary
+    /// to fit [`SAFETY_ERROR_LEN`] bytes).
+    #[must_use]
+    pub fn with_error(mut self, error: &str) -> Self {
+        self.error = fixed_text(error);
+        self
     }
 
     /// The text, up to the first NUL (invalid UTF-8 is replaced).
     #[must_use]
     pub fn text(&self) -> String {
-        let end = self
-            .text
-            .iter()
-            .position(|b| *b == 0)
-            .unwrap_or(SAFETY_TEXT_LEN);
-        String::from_utf8_lossy(&self.text[..end]).into_owned()
+        field_text(&self.text)
+    }
+
+    /// The error text, up to the first NUL (invalid UTF-8 is replaced);
+    /// empty when there is none.
+    #[must_use]
+    pub fn error(&self) -> String {
+        field_text(&self.error)
     }
 }
 
@@ -991,9 +1100,9 @@ pub const COMMAND_FAILED: u32 = 1;
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::PanTiltState")]
 pub struct PanTiltStateMsg {
-    /// Layout version (1).
+    /// Layout version (2).
     pub version: u32,
-    /// `size_of::<PanTiltStateMsg>()` (72).
+    /// `size_of::<PanTiltStateMsg>()` (80).
     pub size: u32,
     /// The daemon cycle that published it.
     pub cycle: u64,
@@ -1015,24 +1124,31 @@ pub struct PanTiltStateMsg {
     /// The sequence of the last command of the armed controller the
     /// daemon took (0: none yet).
     pub command_sequence: u64,
+    /// The controller that sent command `command_sequence` (0: none yet):
+    /// a client takes the state as its acknowledgement only when both
+    /// match (a restarted controller, a new id, never takes its
+    /// predecessor's).
+    pub command_controller_id: u64,
 }
 message!(
     PanTiltStateMsg,
-    1,
+    2,
     "hotcell::PanTiltState",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 pan: f64\n32 tilt: f64\n40 pan_rate: f64\n48 tilt_rate: f64\n56 settled: u32\n60 command_error: u32\n64 command_sequence: u64\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 pan: f64\n32 tilt: f64\n40 pan_rate: f64\n48 tilt_rate: f64\n56 settled: u32\n60 command_error: u32\n64 command_sequence: u64\n72 command_controller_id: u64\n"
 );
 
 impl PanTiltStateMsg {
     /// A message for `state`, published at `cycle`, acknowledging the
-    /// command `command_sequence` with `command_error`.
+    /// command `(controller_id, sequence)` = `command` with
+    /// `command_error`.
     #[must_use]
     pub fn new(
         cycle: u64,
         state: &hotcell_hal::pantilt::PanTiltState,
-        command_sequence: u64,
+        command: (u64, u64),
         command_error: u32,
     ) -> Self {
+        let (command_controller_id, command_sequence) = command;
         let (version, size) = header::<Self>();
         Self {
             version,
@@ -1046,6 +1162,7 @@ impl PanTiltStateMsg {
             settled: u32::from(state.settled),
             command_error,
             command_sequence,
+            command_controller_id,
         }
     }
 }
@@ -1106,9 +1223,9 @@ impl PanTiltCommandMsg {
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::ProjectorState")]
 pub struct ProjectorStateMsg {
-    /// Layout version (1).
+    /// Layout version (2).
     pub version: u32,
-    /// `size_of::<ProjectorStateMsg>()` (40).
+    /// `size_of::<ProjectorStateMsg>()` (48).
     pub size: u32,
     /// The daemon cycle that published it.
     pub cycle: u64,
@@ -1120,22 +1237,25 @@ pub struct ProjectorStateMsg {
     pub command_error: u32,
     /// The sequence of the last command of the armed controller taken.
     pub command_sequence: u64,
+    /// The controller that sent it (as [`PanTiltStateMsg`]).
+    pub command_controller_id: u64,
 }
 message!(
     ProjectorStateMsg,
-    1,
+    2,
     "hotcell::ProjectorState",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 enabled: u32\n28 command_error: u32\n32 command_sequence: u64\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 enabled: u32\n28 command_error: u32\n32 command_sequence: u64\n40 command_controller_id: u64\n"
 );
 
 impl ProjectorStateMsg {
-    /// The state at `cycle`, `stamp_ns`.
+    /// The state at `cycle`, `stamp_ns`, acknowledging the command
+    /// `(controller_id, sequence)` = `command` with `command_error`.
     #[must_use]
     pub fn new(
         cycle: u64,
         stamp_ns: u64,
         enabled: bool,
-        command_sequence: u64,
+        command: (u64, u64),
         command_error: u32,
     ) -> Self {
         let (version, size) = header::<Self>();
@@ -1146,7 +1266,8 @@ impl ProjectorStateMsg {
             stamp_ns,
             enabled: u32::from(enabled),
             command_error,
-            command_sequence,
+            command_sequence: command.1,
+            command_controller_id: command.0,
         }
     }
 }
@@ -1770,16 +1891,17 @@ mod tests {
         assert_eq!(size_of::<ArmCommandMsg>(), 96);
         assert_eq!(size_of::<CobotCommandMsg>(), 88);
         assert_eq!(size_of::<HeartbeatMsg>(), 32);
-        assert_eq!(size_of::<LoopStatsMsg>(), 72);
-        assert_eq!(size_of::<SafetyStateMsg>(), 208);
+        assert_eq!(size_of::<LoopStatsMsg>(), 80);
+        assert_eq!(size_of::<SafetyStateMsg>(), 400);
         assert_eq!(size_of::<SimControlMsg>(), 144);
         assert_eq!(size_of::<CycleDoneMsg>(), 24);
         assert_eq!(size_of::<EStopMsg>(), 24);
         assert_eq!(size_of::<ForceTareMsg>(), 24);
         assert_eq!(size_of::<SimToolPoseMsg>(), 80);
-        assert_eq!(size_of::<PanTiltStateMsg>(), 72);
+        assert_eq!(size_of::<ToolPoseMsg>(), 80);
+        assert_eq!(size_of::<PanTiltStateMsg>(), 80);
         assert_eq!(size_of::<PanTiltCommandMsg>(), 48);
-        assert_eq!(size_of::<ProjectorStateMsg>(), 40);
+        assert_eq!(size_of::<ProjectorStateMsg>(), 48);
         assert_eq!(size_of::<ProjectorCommandMsg>(), 32);
         assert_eq!(size_of::<CameraGrabMsg>(), 24);
         assert_eq!(size_of::<ImageHeaderMsg>(), 80);
@@ -1788,6 +1910,16 @@ mod tests {
         assert_eq!(core::mem::offset_of!(ForceSampleMsg, tares), 84);
         assert_eq!(core::mem::offset_of!(SimControlMsg, device), 80);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, text), 48);
+        assert_eq!(core::mem::offset_of!(SafetyStateMsg, error), 208);
+        assert_eq!(core::mem::offset_of!(LoopStatsMsg, mode), 72);
+        assert_eq!(
+            core::mem::offset_of!(PanTiltStateMsg, command_controller_id),
+            72
+        );
+        assert_eq!(
+            core::mem::offset_of!(ProjectorStateMsg, command_controller_id),
+            40
+        );
         assert_eq!(core::mem::offset_of!(JointStatesMsg, position), 32);
     }
 
@@ -1826,6 +1958,7 @@ mod tests {
         assert_eq!(layout_end::<EStopMsg>(), size_of::<EStopMsg>());
         assert_eq!(layout_end::<ForceTareMsg>(), size_of::<ForceTareMsg>());
         assert_eq!(layout_end::<SimToolPoseMsg>(), size_of::<SimToolPoseMsg>());
+        assert_eq!(layout_end::<ToolPoseMsg>(), size_of::<ToolPoseMsg>());
         assert_eq!(
             layout_end::<PanTiltStateMsg>(),
             size_of::<PanTiltStateMsg>()
@@ -1904,6 +2037,17 @@ mod tests {
         let long = "é".repeat(200);
         let s = SafetyStateMsg::new(0, SAFETY_SAFE, 1, 0, 1, 0, &long);
         assert_eq!(s.text().chars().count(), SAFETY_TEXT_LEN / 2);
+        assert_eq!(s.error(), "", "no error unless given");
+        // The error text is cut at a character boundary: 'é' is 2 bytes,
+        // the field holds 96 of them; a 1-byte prefix shifts the cut.
+        let s = s.with_error(&format!("x{long}"));
+        assert_eq!(s.error().len(), SAFETY_ERROR_LEN - 1);
+        assert!(s.error().starts_with("xé"));
+        assert_eq!(
+            s.with_error("`arm`: disconnected").error(),
+            "`arm`: disconnected"
+        );
+        s.check("s").unwrap();
         let c = ArmCommandMsg::new(1, 1, ARM_MODE_VELOCITY, &[0.1; 12]);
         assert_eq!(c.values().len(), MAX_JOINTS);
     }

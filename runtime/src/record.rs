@@ -9,6 +9,10 @@
 //! time and publish time are the cell clock in ns. Foxglove opens such a
 //! file (topics, counts, timing) but has no decoder for this encoding.
 //!
+//! Chunks are compressed with zstd by default ([`Compression`]; a reader
+//! needs zstd support, as Foxglove and the `mcap` CLI and libraries have),
+//! single-threaded in the writing thread.
+//!
 //! [`Recorder`] writes directly (for a simulation on an injected clock);
 //! [`BackgroundRecorder`] hands messages to a writer thread through a
 //! bounded queue and never blocks (for a fixed-rate loop: a full queue
@@ -134,29 +138,107 @@ impl<W: Write + Seek> core::fmt::Debug for Recorder<W> {
     }
 }
 
+/// How a recording's chunks are compressed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Compression {
+    /// Uncompressed chunks.
+    None,
+    /// zstd at its default level (the default).
+    #[default]
+    Zstd,
+}
+
+impl Compression {
+    /// The name of the compression (`none`, `zstd`).
+    #[must_use]
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::None => "none",
+            Self::Zstd => "zstd",
+        }
+    }
+
+    const fn mcap(self) -> Option<mcap::Compression> {
+        match self {
+            Self::None => None,
+            Self::Zstd => Some(mcap::Compression::Zstd),
+        }
+    }
+}
+
+impl core::fmt::Display for Compression {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl core::str::FromStr for Compression {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "none" => Ok(Self::None),
+            "zstd" => Ok(Self::Zstd),
+            _ => Err(format!("`{s}` is not a compression (none, zstd)")),
+        }
+    }
+}
+
 impl Recorder {
-    /// A recording into a new file at `path` (truncated if it exists).
+    /// A recording into a new file at `path` (truncated if it exists),
+    /// zstd-compressed.
     ///
     /// # Errors
     /// [`RecordError::Io`], [`RecordError::Mcap`].
     pub fn create(path: impl AsRef<Path>) -> Result<Self, RecordError> {
+        Self::create_with(path, Compression::default())
+    }
+
+    /// As [`Self::create`], compressed with `compression`.
+    ///
+    /// # Errors
+    /// [`RecordError::Io`], [`RecordError::Mcap`].
+    pub fn create_with(
+        path: impl AsRef<Path>,
+        compression: Compression,
+    ) -> Result<Self, RecordError> {
         let path = path.as_ref();
         let file = File::create(path).map_err(|source| RecordError::Io {
             path: path.to_owned(),
             source,
         })?;
-        Self::new(BufWriter::new(file), &path.display().to_string())
+        Self::with_compression(
+            BufWriter::new(file),
+            &path.display().to_string(),
+            compression,
+        )
     }
 }
 
 impl<W: Write + Seek> Recorder<W> {
-    /// A recording into `sink`, `what` naming it in errors.
+    /// A recording into `sink`, `what` naming it in errors,
+    /// zstd-compressed.
     ///
     /// # Errors
     /// [`RecordError::Mcap`].
     pub fn new(sink: W, what: &str) -> Result<Self, RecordError> {
+        Self::with_compression(sink, what, Compression::default())
+    }
+
+    /// As [`Self::new`], compressed with `compression` (zstd in the
+    /// writing thread only: no compression worker threads competing with
+    /// a fixed-rate loop).
+    ///
+    /// # Errors
+    /// [`RecordError::Mcap`].
+    pub fn with_compression(
+        sink: W,
+        what: &str,
+        compression: Compression,
+    ) -> Result<Self, RecordError> {
         let writer = mcap::WriteOptions::new()
-            .compression(None)
+            .compression(compression.mcap())
+            .compression_threads(0)
             .profile("hotcell")
             .create(sink)
             .map_err(mcap_err(what))?;
@@ -605,6 +687,39 @@ mod tests {
         assert_eq!(got.len(), 100);
         assert_eq!(got[42].1.wrench[0].to_bits(), 42f64.to_bits());
         let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn zstd_chunks_round_trip_bit_for_bit_and_are_smaller() {
+        let write = |c: Compression| {
+            let mut buf = std::io::Cursor::new(Vec::new());
+            let mut r = Recorder::with_compression(&mut buf, "mem", c).unwrap();
+            for i in 0..5000u32 {
+                r.record(
+                    "hotcell/c/ft/wrench",
+                    u64::from(i),
+                    &sample(f64::from(i) * 1e-3),
+                )
+                .unwrap();
+            }
+            r.finish().unwrap();
+            buf.into_inner()
+        };
+        let plain = write(Compression::None);
+        let zstd = write(Compression::Zstd);
+        assert!(
+            zstd.len() * 2 < plain.len(),
+            "zstd {} bytes, uncompressed {}",
+            zstd.len(),
+            plain.len()
+        );
+        let a = Recording::from_bytes(&plain, "plain").unwrap();
+        let b = Recording::from_bytes(&zstd, "zstd").unwrap();
+        assert_eq!(a.messages.len(), 5000);
+        assert_eq!(a, b);
+        assert_eq!("zstd".parse::<Compression>(), Ok(Compression::Zstd));
+        assert_eq!("none".parse::<Compression>(), Ok(Compression::None));
+        assert!("lz5".parse::<Compression>().is_err());
     }
 
     #[test]

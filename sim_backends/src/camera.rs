@@ -1,6 +1,14 @@
 //! The simulated camera: renders real pixels of the projected dots on the
 //! scene (see [`crate::render`]), in GREY or YUYV at two resolutions, with
 //! exposure, gain and noise.
+//!
+//! A frame's noise is a property of the frame, not of its grab: it is drawn
+//! from the camera's own stream for the frame's index on the frame clock
+//! (ChaCha stream `index + 1` of the camera's seed; frame `index` ends its
+//! exposure at `index` frame periods), as the force sensor's noise is keyed
+//! to its sample's sequence number. So grabbing more often, less often or
+//! not at all before a frame (an in-process measurement, `hotcell run`
+//! answering a controller's grabs) gives that frame the same pixels.
 
 use core::time::Duration;
 
@@ -101,6 +109,8 @@ pub(crate) struct CameraPlant {
     exposure: f64,
     gain: f64,
     renderer: Renderer,
+    /// The noise's generator (never drawn from: each frame's stream is set
+    /// from its frame-clock index).
     rng: ChaCha8Rng,
     pub(crate) faults: Faults,
     /// Index of the last frame delivered on the frame clock (frame k ends
@@ -276,8 +286,10 @@ impl Camera for SimCamera {
                 read_noise: (pr.read_noise * pr.read_noise + burst * burst).sqrt(),
                 shot_noise: pr.shot_noise,
             };
+            let mut frame_rng = cam.rng.clone();
+            frame_rng.set_stream(frame.wrapping_add(1));
             let rng = if pr.noise || burst > 0.0 {
-                Some(&mut cam.rng)
+                Some(&mut frame_rng)
             } else {
                 None
             };
@@ -395,5 +407,51 @@ impl CameraExposure for SimCamera {
 impl CameraCalibration for SimCamera {
     fn intrinsics(&self) -> CameraIntrinsics {
         lock(&self.world).cameras[self.idx].intrinsics()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use core::time::Duration;
+
+    use hotcell_hal::camera::Camera as _;
+    use hotcell_hal::projector::Projector as _;
+
+    use crate::tests::small_cell;
+
+    /// Frame `index` of a fresh cell of `seed`, grabbed after the frames
+    /// `before` (indices on the 30 Hz frame clock).
+    fn frame(seed: u64, before: &[u64], index: u64) -> (u64, Vec<u8>) {
+        let cell = small_cell(seed);
+        cell.projector("proj").unwrap().set_enabled(true).unwrap();
+        let mut cam = cell.camera("cam").unwrap();
+        let period = 1e9 / 30.0;
+        let to = |k: u64| {
+            let t = Duration::from_nanos((k as f64 * period).ceil() as u64);
+            t.saturating_sub(Duration::from_nanos(cell.now().as_nanos()))
+        };
+        for &k in before {
+            cell.step(to(k));
+            cam.capture().unwrap();
+        }
+        cell.step(to(index));
+        let f = cam.capture().unwrap();
+        (f.meta.stamp.as_nanos(), f.data.to_vec())
+    }
+
+    /// A frame's pixels depend on the frame, not on how many frames were
+    /// grabbed before it; another frame (or seed) has other noise.
+    #[test]
+    fn a_frames_noise_does_not_depend_on_the_grabs_before_it() {
+        let alone = frame(3, &[], 12);
+        let after_grabs = frame(3, &[1, 4, 5, 9], 12);
+        assert_eq!(alone.0, after_grabs.0, "the same frame");
+        assert_eq!(alone.1, after_grabs.1, "the same pixels");
+        let next = frame(3, &[], 13);
+        assert_ne!(alone.1, next.1, "the next frame has its own noise");
+        let other_seed = frame(4, &[], 12);
+        assert_ne!(alone.1, other_seed.1, "another seed has other noise");
     }
 }

@@ -326,15 +326,15 @@ fn reported_sigmas_match_the_actual_errors_in_the_base_frame() {
 
 /// The scanned model (`hotcell measure`: found, verified, re-centred and
 /// fused over five views of four frames each), in the robot base frame,
-/// over 40 seeds of the pipe a little elsewhere: the axis position and
+/// over 40 seeds of the pipe a little elsewhere: radius, axis position and
 /// direction errors have unit RMS in their reported σ within 0.8–1.25.
-/// The radius is fused to σ ≈ 0.035 mm, where a systematic error of the
-/// fit common to every view (≈ −0.05 mm on the Ø 0.30 m pipe, 0.2 of a
-/// single view's σ) shows: its RMS is ≈ 1.6 of σ, held below 2.
+/// The radius is fused to σ ≈ 0.04 mm, where an error common to every
+/// view shows: the fit's weights and Jacobians taken at the noisy points
+/// once biased every view's radius by ≈ −0.04 mm (an RMS of 1.6 σ); what
+/// is left is the background plane's error under spots near the
+/// silhouettes, ≈ −0.02 mm (1.1 σ; `InspectionConfig::ambient_frames`
+/// removes it).
 #[test]
 fn reported_sigmas_of_the_scanned_model_in_the_base_frame() {
-    let [zr, zp, zd] = normalised_errors(Pose::Scanned, 40);
-    assert!((0.8..=1.25).contains(&zp), "axis position {zp}");
-    assert!((0.8..=1.25).contains(&zd), "axis direction {zd}");
-    assert!((0.8..=2.0).contains(&zr), "radius {zr}");
+    check_within(Pose::Scanned, 40, (0.8, 1.25));
 }

@@ -205,10 +205,71 @@ impl CylinderFit {
     }
 }
 
+/// The variance of `p`'s residual on `c`: its noise along the surface
+/// normal, `nᵀ Σ n`, with the normal taken at the point's foot on `c` in the
+/// metric of its covariance ([`mahalanobis_foot`]: for a triangulated
+/// point, where its projector ray meets `c`), not at the measured point.
+///
+/// The normal at the measured point turns with the point's own error: a
+/// point measured too deep on an oblique ray lies nearer the ray's chord
+/// midpoint, where the ray runs along the surface, so its `|n·d|` is
+/// smaller and its weight larger than one measured too shallow. Weights
+/// correlated with the errors pull the fit inwards: on the reference pipe
+/// (Ø 0.30 m at 0.85 m) the radius came out ≈ 0.08 mm (a quarter of its σ)
+/// small in every view, which fusion cannot average away. At the foot the
+/// weight depends on the model alone.
 fn normal_variance(c: &Cylinder, p: &WeightedPoint, floor: f64) -> f64 {
-    let n = c.normal_at(&p.point);
+    let n = c.normal_at(&mahalanobis_foot(c, p).unwrap_or(p.point));
     (n.transpose() * p.covariance * n)[0].max(floor)
 }
+
+/// `p`'s residual on `c` and where its Jacobian is taken: at its foot `y`
+/// ([`mahalanobis_foot`]) the offset `n·(x − y)` along the foot's normal
+/// `n` — for a triangulated point, its offset along its ray from where the
+/// ray meets `c`, times `n·d`: linear in the point's error, with the
+/// Jacobian `J(y)` of the model alone (`½ d_M²`'s gradient at the foot,
+/// the envelope theorem); without a foot, the radial residual at `x` and
+/// its Jacobian there. At `x` the Jacobian (the normal's direction) turns
+/// with the point's own error, which correlates with the residual and
+/// biases the axis along the view, and the radius with it.
+fn residual_at_foot(c: &Cylinder, p: &WeightedPoint) -> (f64, Point3<f64>) {
+    match mahalanobis_foot(c, p) {
+        Some(y) => (c.normal_at(&y).dot(&(p.point - y)), y),
+        None => (c.residual(&p.point), p.point),
+    }
+}
+
+/// The point of `c`'s surface nearest `p` in the metric of its covariance
+/// ([`FOOT_STEPS`] Newton steps along `Σ n` from the point: for a rank-one
+/// covariance, along the projector ray to where it meets `c`). `None`
+/// where the steps would leave the point's neighbourhood (a ray grazing or
+/// missing the surface: its residual many σ beyond its noise).
+fn mahalanobis_foot(c: &Cylinder, p: &WeightedPoint) -> Option<Point3<f64>> {
+    let x = p.point;
+    let mut y = x;
+    for _ in 0..FOOT_STEPS {
+        let n = c.normal_at(&y);
+        let sn = p.covariance * n;
+        let v = n.dot(&sn);
+        // The tangent plane at y: r(y) + n·(z − y) = 0, z = x − λ Σ n.
+        let r = c.residual(&y) + n.dot(&(x - y));
+        if !(v > 0.0 && v.is_finite()) || r * r > FOOT_SIGMAS * FOOT_SIGMAS * v {
+            return None;
+        }
+        y = x - sn * (r / v);
+    }
+    Some(y)
+}
+
+/// Newton steps to the foot: from within a few σ of the surface (a few mm
+/// on a pipe of decimetres) the second leaves an error of order
+/// `(σ²/r)²`, far below the noise.
+const FOOT_STEPS: usize = 2;
+
+/// How far (in σ of its noise along the normal) a point may be from the
+/// surface for its weight to be taken at its foot (beyond: at itself; such
+/// points are outside any inlier gate).
+const FOOT_SIGMAS: f64 = 8.0;
 
 /// A deterministic generator for the RANSAC samples (reproducible fits).
 struct SplitMix(u64);
@@ -435,27 +496,51 @@ fn initial(
     })
 }
 
-/// Weighted normal matrix and gradient at `c` over `idx`.
+/// Weighted normal matrix and gradient at `c` over `idx`, weights at `c`.
 fn normal_equations(
     c: &Cylinder,
     points: &[WeightedPoint],
     idx: &[usize],
     floor: f64,
 ) -> (Matrix5<f64>, Vector5<f64>, f64) {
+    let (h, g, cost, _) = normal_equations_with(c, points, idx, floor, None);
+    (h, g, cost)
+}
+
+/// Weighted normal matrix, gradient and cost at `c` over `idx`, with the
+/// weights `frozen` (one per index) or, without, those at `c` (returned).
+/// Each point's residual and Jacobian are taken at its foot
+/// ([`residual_at_foot`]), in one pass with its weight.
+fn normal_equations_with(
+    c: &Cylinder,
+    points: &[WeightedPoint],
+    idx: &[usize],
+    floor: f64,
+    frozen: Option<&[f64]>,
+) -> (Matrix5<f64>, Vector5<f64>, f64, Vec<f64>) {
     let (e1, e2) = c.basis();
     let mut h = Matrix5::zeros();
     let mut g = Vector5::zeros();
     let mut cost = 0.0;
-    for &i in idx {
+    let mut weights = Vec::with_capacity(if frozen.is_some() { 0 } else { idx.len() });
+    for (k, &i) in idx.iter().enumerate() {
         let p = &points[i];
-        let w = 1.0 / normal_variance(c, p, floor);
-        let j = c.jacobian(&p.point, &e1, &e2);
-        let r = c.residual(&p.point);
+        let (r, y) = residual_at_foot(c, p);
+        let w = match frozen {
+            Some(w) => w.get(k).copied().unwrap_or(0.0),
+            None => {
+                let n = c.normal_at(&y);
+                let w = 1.0 / (n.transpose() * p.covariance * n)[0].max(floor);
+                weights.push(w);
+                w
+            }
+        };
+        let j = c.jacobian(&y, &e1, &e2);
         h += j * j.transpose() * w;
         g += j * (r * w);
         cost += r * r * w;
     }
-    (h, g, cost)
+    (h, g, cost, weights)
 }
 
 fn recentre(c: &Cylinder, points: &[WeightedPoint], idx: &[usize]) -> Cylinder {
@@ -469,7 +554,13 @@ fn recentre(c: &Cylinder, points: &[WeightedPoint], idx: &[usize]) -> Cylinder {
     c.with_axis_point_near(&centroid)
 }
 
-/// Levenberg–Marquardt from `c` over the points `idx`.
+/// Levenberg–Marquardt from `c` over the points `idx`, as iteratively
+/// re-weighted least squares: each step's weights are those at its start,
+/// held while the step is tried and renewed once it is taken. The fit is
+/// then the root of the weighted normal equations `Σ wᵢ(θ) Jᵢ ρᵢ = 0`,
+/// unbiased to first order; minimising `Σ wᵢ(θ) ρᵢ²` with the weights moving
+/// would add `Σ ρᵢ² ∂wᵢ/∂θ`, whose mean `Σ ∂ ln wᵢ/∂θ` does not vanish and
+/// grows with the points (a bias that more points do not shrink).
 fn lm(
     mut c: Cylinder,
     points: &[WeightedPoint],
@@ -479,7 +570,7 @@ fn lm(
     let floor = cfg.min_normal_variance;
     let mut lambda = 1e-3;
     c = recentre(&c, points, idx);
-    let (mut h, mut g, mut cost) = normal_equations(&c, points, idx, floor);
+    let (mut h, mut g, mut cost, mut w) = normal_equations_with(&c, points, idx, floor, None);
     for it in 0..cfg.max_iterations {
         let mut damped = h;
         for k in 0..5 {
@@ -491,15 +582,13 @@ fn lm(
         };
         let (e1, e2) = c.basis();
         let trial = recentre(&c.retract(&step, &e1, &e2), points, idx);
-        let (h2, g2, cost2) = normal_equations(&trial, points, idx, floor);
+        let (_, _, cost2, _) = normal_equations_with(&trial, points, idx, floor, Some(&w));
         if cost2.is_finite() && cost2 <= cost {
             let small = step.fixed_rows::<4>(0).norm() < 1e-10
                 && step[4].abs() < 1e-10 * (1.0 + c.radius.abs());
             let rel = (cost - cost2) / cost.max(1e-300);
             c = trial;
-            h = h2;
-            g = g2;
-            cost = cost2;
+            (h, g, cost, w) = normal_equations_with(&c, points, idx, floor, None);
             lambda = (lambda / 10.0).max(1e-12);
             if small || rel < 1e-12 {
                 return Ok((c, it + 1));
@@ -784,6 +873,80 @@ mod tests {
             }
         }
         pts
+    }
+
+    /// Points on the side of `truth` facing the origin (the camera),
+    /// `cols` profile angles `spread` rad apart by 14 along the axis, each
+    /// on the ray of a projector at `(0.12, 0, 0)` and perturbed along it
+    /// by Gaussian noise of σ `sigma` (Box–Muller, deterministic).
+    fn ray_patch(
+        truth: &Cylinder,
+        sigma: f64,
+        seed: u64,
+        cols: u32,
+        spread: f64,
+    ) -> Vec<WeightedPoint> {
+        let (e1, e2) = truth.basis();
+        let a = truth.axis_dir.into_inner();
+        let mut state = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+        let mut uniform = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+        };
+        let towards = -truth.axis_point.coords.normalize();
+        let phi0 = towards.dot(&e2).atan2(towards.dot(&e1));
+        let o = Vector3::new(0.12, 0.0, 0.0);
+        let mut pts = Vec::new();
+        for i in 0..cols {
+            for k in 0..14 {
+                let phi = phi0 + (f64::from(i) - f64::from(cols - 1) / 2.0) * spread;
+                let s = (f64::from(k) - 6.5) * 0.03;
+                let n = e1 * phi.cos() + e2 * phi.sin();
+                let x = truth.axis_point + a * s + n * truth.radius;
+                let ray = (x.coords - o).normalize();
+                let (u, v) = (uniform(), uniform());
+                let z = (-2.0 * u.ln()).sqrt() * (core::f64::consts::TAU * v).cos();
+                pts.push(WeightedPoint {
+                    point: x + ray * (sigma * z),
+                    covariance: ray * ray.transpose() * sigma * sigma,
+                });
+            }
+        }
+        pts
+    }
+
+    /// The radius is unbiased on a patch seen out to oblique incidence
+    /// (±1.1 rad about the facing normal), with the noise along the
+    /// projector rays: over 400 fits the mean error is within 3 standard
+    /// errors of zero. Weights and Jacobians taken at the measured points
+    /// (whose normals turn with their errors) biased it by ≈ −0.3 σ_r.
+    #[test]
+    fn the_radius_is_unbiased_out_to_oblique_incidence() {
+        let t = truth();
+        let sigma = 0.001;
+        let n = 400;
+        let (mut bias, mut e2, mut s2) = (0.0, 0.0, 0.0);
+        for seed in 0..n {
+            let pts = ray_patch(&t, sigma, seed, 16, 0.146);
+            let fit = fit_cylinder(&pts, &CylinderConfig::default()).unwrap();
+            let e = fit.cylinder.radius - t.radius;
+            bias += e;
+            e2 += e * e;
+            s2 += fit.radius_sigma().powi(2);
+        }
+        let nn = n as f64;
+        let (mean, rms, sig) = (bias / nn, (e2 / nn).sqrt(), (s2 / nn).sqrt());
+        println!(
+            "radius: mean error {mean:.3e} m, RMS {rms:.3e} m, reported σ {sig:.3e} m ({:.2} σ of the mean)",
+            mean / (rms / nn.sqrt())
+        );
+        assert!(
+            mean.abs() < 3.0 * rms / nn.sqrt(),
+            "radius bias {mean:.3e} m"
+        );
+        assert!((0.85..1.15).contains(&(rms / sig)), "RMS/σ {}", rms / sig);
     }
 
     fn truth() -> Cylinder {

@@ -302,6 +302,30 @@ impl Detector {
         frame: &Frame<'_>,
         intrinsics: &CameraIntrinsics,
     ) -> Result<&[Detection], PerceptionError> {
+        self.detect_with_ambient(frame, None, intrinsics)
+    }
+
+    /// As [`Detector::detect`], the centroids measured against `ambient`:
+    /// a frame of the same view with the projector off (same format and
+    /// size). The light that is not the projector's (ambient shading,
+    /// silhouettes, reflections of the room) is then subtracted pixel by
+    /// pixel instead of modelled by the ring's plane, which cannot follow
+    /// a background that curves or steps under the spot — at a pipe's
+    /// silhouette the shading falls to zero and the wall behind starts,
+    /// and the plane's error there biases the centroid by up to ~0.2 px,
+    /// the same in every frame of the view. The ring's plane is still
+    /// fitted, to the difference, and the ambient frame's pixel noise is
+    /// in the covariance (each pixel's variance `σ²(v) + σ²(a)`).
+    /// Thresholds and blobs are found on `frame` alone.
+    ///
+    /// # Errors
+    /// As [`Detector::detect`], for either frame.
+    pub fn detect_with_ambient(
+        &mut self,
+        frame: &Frame<'_>,
+        ambient: Option<&Frame<'_>>,
+        intrinsics: &CameraIntrinsics,
+    ) -> Result<&[Detection], PerceptionError> {
         let cfg = self.config;
         if cfg.tile < 4 {
             return Err(PerceptionError::InvalidParameter {
@@ -326,13 +350,14 @@ impl Detector {
             });
         }
         let img = luma(frame, intrinsics)?;
+        let amb = ambient.map(|a| luma(a, intrinsics)).transpose()?;
         self.stats = DetectStats::default();
         self.detections.clear();
         self.tile_thresholds(&img);
         self.label_blobs(&img);
         for bi in 0..self.blobs.len() {
             let b = self.blobs[bi];
-            if let Some(d) = self.measure_blob(&img, &b) {
+            if let Some(d) = self.measure_blob(&img, amb.as_ref(), &b) {
                 self.detections.push(d);
             }
         }
@@ -482,9 +507,22 @@ impl Detector {
     }
 
     /// Centroid, covariance and gates of one blob.
-    fn measure_blob(&mut self, img: &Luma<'_>, b: &Blob) -> Option<Detection> {
+    fn measure_blob(
+        &mut self,
+        img: &Luma<'_>,
+        amb: Option<&Luma<'_>>,
+        b: &Blob,
+    ) -> Option<Detection> {
         let cfg = self.config;
         let noise = cfg.noise;
+        // The ambient frame's value and its variance at a pixel (zero
+        // without one).
+        let ambient = |x: usize, y: usize| -> (f64, f64) {
+            amb.map_or((0.0, 0.0), |a| {
+                let v = f64::from(a.at(x, y));
+                (v, noise.variance(v))
+            })
+        };
         if b.area < cfg.min_area || b.area > cfg.max_area {
             self.stats.area += 1;
             return None;
@@ -525,6 +563,9 @@ impl Detector {
             // estimates decouple).
             let (mut ring_sum, mut ring_sx, mut ring_sy, mut ring_n) = (0.0, 0.0, 0.0, 0.0);
             let (mut ring_dxx, mut ring_dyy) = (0.0, 0.0);
+            // The ring's level in `frame` and its ambient variance (for the
+            // noise model).
+            let (mut ring_on, mut ring_amb_var) = (0.0, 0.0);
             let mut crowded = false;
             for yy in (iy - outer)..=(iy + outer) {
                 for xx in (ix - outer)..=(ix + outer) {
@@ -535,7 +576,11 @@ impl Detector {
                     }
                     let on_ring = (yy - iy).abs().max((xx - ix).abs()) > h;
                     if on_ring {
-                        let v = f64::from(img.at(ux, uy));
+                        let (a, a_var) = ambient(ux, uy);
+                        let on = f64::from(img.at(ux, uy));
+                        ring_on += on;
+                        ring_amb_var += a_var;
+                        let v = on - a;
                         let (dx, dy) = ((xx - ix) as f64, (yy - iy) as f64);
                         ring_sum += v;
                         ring_sx += v * dx;
@@ -551,8 +596,9 @@ impl Detector {
                 return None;
             }
             let bg = ring_sum / ring_n;
+            let level = ring_on / ring_n;
             let (gx, gy) = (ring_sx / ring_dxx, ring_sy / ring_dyy);
-            let ring_var = noise.variance(bg);
+            let ring_var = noise.variance(level) + ring_amb_var / ring_n;
             let (var_b0, var_gx, var_gy) =
                 (ring_var / ring_n, ring_var / ring_dxx, ring_var / ring_dyy);
             let (mut s, mut sx, mut sy) = (0.0, 0.0, 0.0);
@@ -561,7 +607,8 @@ impl Detector {
                 for xx in (ix - h)..=(ix + h) {
                     let v = img.at(xx as usize, yy as usize);
                     saturated |= v == 255;
-                    let wgt = f64::from(v) - bg - gx * (xx - ix) as f64 - gy * (yy - iy) as f64;
+                    let (a, _) = ambient(xx as usize, yy as usize);
+                    let wgt = f64::from(v) - a - bg - gx * (xx - ix) as f64 - gy * (yy - iy) as f64;
                     s += wgt;
                     sx += wgt * xx as f64;
                     sy += wgt * yy as f64;
@@ -580,7 +627,9 @@ impl Detector {
             let mut ss = 0.0;
             for yy in (iy - h)..=(iy + h) {
                 for xx in (ix - h)..=(ix + h) {
-                    let v = f64::from(img.at(xx as usize, yy as usize));
+                    let on = f64::from(img.at(xx as usize, yy as usize));
+                    let (a, a_var) = ambient(xx as usize, yy as usize);
+                    let v = on - a;
                     let (dx, dy) = (xx as f64 - mx, yy as f64 - my);
                     let wgt = v - bg - gx * (xx - ix) as f64 - gy * (yy - iy) as f64;
                     if (xx - ix).abs().max((yy - iy).abs()) <= hs {
@@ -589,7 +638,7 @@ impl Detector {
                         mxy += wgt * dx * dy;
                         ss += wgt;
                     }
-                    let var = noise.variance(v);
+                    let var = noise.variance(on) + a_var;
                     cxx += dx * dx * var;
                     cyy += dy * dy * var;
                     cxy += dx * dy * var;
@@ -635,7 +684,7 @@ impl Detector {
                     centroid: Point2::new(mx, my),
                     covariance: cov,
                     peak: b.peak,
-                    background: bg,
+                    background: level,
                     flux: s,
                     sigma_px: new_sigma,
                     area: b.area,

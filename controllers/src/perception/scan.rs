@@ -39,7 +39,10 @@
 //!    smallest); the working range is set on the fitted cylinder's
 //!    predicted visible surface (centred in inverse depth, as `hotcell
 //!    measure` plans it) and the pipe measured again
-//!    ([`InspectionConfig::final_frames`] frames fitted together);
+//!    ([`InspectionConfig::final_frames`] frames fitted together; with
+//!    [`InspectionConfig::ambient_frames`], each paired with a
+//!    projector-off frame whose ambient light is subtracted from the
+//!    centroids);
 //!    repeated while the aim moves by more than
 //!    [`InspectionConfig::recentre_tolerance`], at most
 //!    [`InspectionConfig::recentre_views`] times. The re-measured model
@@ -296,6 +299,23 @@ pub struct InspectionConfig {
     pub recentre_tolerance: f64,
     /// Frames grabbed at each re-centred view and fitted together (≥ 1).
     pub final_frames: usize,
+    /// Whether each of those frames is paired with one taken with the
+    /// projector off, whose light (ambient shading, the pipe's silhouette
+    /// against what is behind it) is subtracted pixel by pixel from the
+    /// dots' centroids ([`Detector::detect_with_ambient`]). Without it the
+    /// centroids rest on a background plane fitted around each spot, which
+    /// is wrong where the shading curves or steps — near the silhouettes,
+    /// the same in every frame and every view: a systematic error of the
+    /// model that fusion would not average down (on the reference pipe
+    /// scanned from `sl-base`, −0.023 mm of radius on average, 0.6 of the
+    /// fused σ; on noiseless frames of the pipe across the view at the
+    /// stand-off, 0.09 mm RMS per view, 0.006 mm with the ambient frame).
+    /// The price is the ambient frame's pixel noise (σ_r ≈ 1.3× per view)
+    /// and one more frame per final frame. Off by default: with it the
+    /// scanned model's reported radius σ is ≈ 20 % larger than its RMS
+    /// error (RMS err/σ 0.77–0.83 over 40 seeds, against 1.12 without, the
+    /// bias included), which is not understood yet.
+    pub ambient_frames: bool,
     /// Largest disagreement (squared Mahalanobis distance of the models'
     /// five parameters, [`fuse::disagreement`]) of the re-measured model
     /// from the found one for the find to stand, and of each fusion view
@@ -335,6 +355,7 @@ impl Default for InspectionConfig {
             recentre_views: 3,
             recentre_tolerance: 0.02,
             final_frames: 4,
+            ambient_frames: false,
             verify_gate: 20.5,
             fusion_views: 4,
             fusion_spread: 0.25,
@@ -1037,12 +1058,20 @@ impl Scanner {
         let mut pc = cfg.perception;
         pc.correspond.depth_range = range;
         // More frames of the same view: independent noise, fitted together
-        // (σ down by √frames).
-        let mut frames = vec![g.frame.clone()];
+        // (σ down by √frames); each with its own projector-off frame.
+        let ambient = |s: &Self, camera: &mut C, pacer: &mut K| {
+            if cfg.ambient_frames {
+                s.capture_ambient(camera, pacer).map(Some)
+            } else {
+                Ok(None)
+            }
+        };
+        let mut frames = vec![(g.frame.clone(), ambient(self, camera, pacer)?)];
         for _ in 1..cfg.final_frames {
-            frames.push(self.capture(camera, projector, pacer)?);
+            let on = self.capture(camera, projector, pacer)?;
+            frames.push((on, ambient(self, camera, pacer)?));
         }
-        let fit = |s: &mut Self, frames: &[OwnedFrame]| {
+        let fit = |s: &mut Self, frames: &[(OwnedFrame, Option<OwnedFrame>)]| {
             s.measure_frames(
                 frames,
                 ctx.intrinsics,
@@ -1088,7 +1117,7 @@ impl Scanner {
     /// first in the measurement's range map.
     fn measure_frames(
         &mut self,
-        frames: &[OwnedFrame],
+        frames: &[(OwnedFrame, Option<OwnedFrame>)],
         intrinsics: &CameraIntrinsics,
         pattern: &BeamPattern,
         cam_from_projector: &Isometry3<f64>,
@@ -1098,8 +1127,11 @@ impl Scanner {
         let mut diag = Diagnostics::default();
         let mut points = Vec::new();
         let mut first = 0;
-        for (i, f) in frames.iter().enumerate() {
-            let detections = self.detector.detect(&f.as_frame(), intrinsics)?;
+        for (i, (f, ambient)) in frames.iter().enumerate() {
+            let ambient = ambient.as_ref().map(OwnedFrame::as_frame);
+            let detections =
+                self.detector
+                    .detect_with_ambient(&f.as_frame(), ambient.as_ref(), intrinsics)?;
             let observations = triangulate::observe(detections, intrinsics)?;
             let (matches, stats) =
                 correspond::correspond(&observations, pattern, cam_from_projector, &pc.correspond)?;
@@ -1159,6 +1191,25 @@ impl Scanner {
         let frame = frame?;
         off?;
         Ok(frame)
+    }
+
+    /// One frame of the current view with the projector off (it is off
+    /// between captures): the ambient light alone.
+    fn capture_ambient<C, K>(
+        &self,
+        camera: &mut C,
+        pacer: &mut K,
+    ) -> Result<OwnedFrame, InspectionError>
+    where
+        C: CameraCalibration,
+        C::Error: Send + Sync + 'static,
+        K: Pacer,
+    {
+        pacer.wait(self.config.capture_delay);
+        camera
+            .capture()
+            .map(|f| f.to_owned_frame())
+            .map_err(device("camera"))
     }
 
     /// Moves to `target`, waits until settled, grabs one frame with the
@@ -1734,11 +1785,17 @@ mod tests {
         assert!(m.points_used >= 100, "{}", m.points_used);
         // The perceptual agent's model is the measurement's.
         assert!((i.pipe.radius - m.radius).abs() < 1e-15);
-        // One frame per view plus the re-centred one, each with the
-        // projector on, the projector off afterwards; time advanced.
+        // One frame per view plus the re-centred and fusion views' ones,
+        // each with the projector on, each final frame paired with one with
+        // it off; the projector off afterwards; time advanced.
         let wb = w.borrow();
         let frames = views + i.final_views * config().final_frames;
-        assert_eq!(wb.captures, frames);
+        let ambient = if config().ambient_frames {
+            i.final_views * config().final_frames
+        } else {
+            0
+        };
+        assert_eq!(wb.captures, frames + ambient);
         assert_eq!(wb.projector_was_on_at_capture, frames);
         assert!(!wb.projector_on);
         assert!(i.duration() >= Duration::from_millis(40) * frames as u32);
@@ -1773,6 +1830,26 @@ mod tests {
         // unambiguous window).
         assert!(i.depth_range.0 <= i.predicted_depth.0 + 1e-12);
         assert!(i.depth_range.1 > i.predicted_depth.0);
+    }
+
+    /// With ambient frames, each final frame is paired with one taken with
+    /// the projector off, and the model is the same pipe.
+    #[test]
+    fn ambient_frames_pair_each_final_frame_with_a_dark_one() {
+        let w = world(Some(pipe()));
+        let cfg = InspectionConfig {
+            ambient_frames: true,
+            ..config()
+        };
+        let i = run(&w, cfg).unwrap();
+        let wb = w.borrow();
+        let lit = i.views.len() + i.final_views * cfg.final_frames;
+        assert_eq!(wb.projector_was_on_at_capture, lit);
+        assert_eq!(wb.captures, lit + i.final_views * cfg.final_frames);
+        assert!(!wb.projector_on);
+        let truth = pipe();
+        assert!((i.measurement.radius - truth.radius).abs() < 2e-3);
+        assert!(cylinder::distance_to_axis(&truth, &i.measurement.axis_point) < 3e-3);
     }
 
     /// A find whose re-measurement disagrees with it is rejected and the
