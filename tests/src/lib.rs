@@ -2,6 +2,8 @@
 
 use std::path::PathBuf;
 
+pub mod calibration;
+
 /// The path of a file in the repository's `config/` directory.
 #[must_use]
 pub fn config_path(name: &str) -> PathBuf {

@@ -21,8 +21,7 @@
 
 use core::time::Duration;
 
-use hotcell::cell::{SimCellHandle, build_sim};
-use hotcell::config;
+use hotcell::cell::SimCellHandle;
 use hotcell_controllers::perception::calibrate::{
     BoardDot, BoardView, CalibrationConfig, calibrate_projector,
 };
@@ -30,47 +29,14 @@ use hotcell_controllers::perception::correspond::CorrespondenceConfig;
 use hotcell_controllers::perception::detect::Detector;
 use hotcell_controllers::perception::grid::{GridConfig, label_grid};
 use hotcell_controllers::perception::{Perception, PerceptionConfig};
-use hotcell_hal::camera::{Camera, CameraCalibration, CameraIntrinsics};
-use hotcell_hal::projector::{BeamPattern, Projector};
+use hotcell_hal::camera::{Camera, CameraCalibration};
+use hotcell_hal::projector::Projector;
 use hotcell_sim::scene::Shape;
-use hotcell_tests::config_path;
-use nalgebra::{Isometry3, Point2, Point3, Translation3, Unit, UnitQuaternion, Vector2, Vector3};
+use hotcell_tests::calibration::{boards, datasheet, drawing, sim_cell_with_seed as cell};
+use nalgebra::{Isometry3, Point2, Point3, Unit, Vector2};
 
 const CAMERA: &str = "sl-base-camera";
 const PROJECTOR: &str = "sl-base-projector";
-
-fn cell(seed: u64) -> SimCellHandle {
-    let text = std::fs::read_to_string(config_path("sim-cell.toml")).unwrap();
-    let text: String = text
-        .lines()
-        .map(|l| {
-            if l.trim_start().starts_with("seed") {
-                format!("seed = {seed}\n")
-            } else {
-                format!("{l}\n")
-            }
-        })
-        .collect();
-    let cfg = config::parse(&text, "sim-cell.toml").unwrap();
-    build_sim(&cfg).unwrap()
-}
-
-/// The six board poses: 0.75–1.0 m away, turned up to 0.35 rad about the
-/// camera's x and y axes, the face towards the camera.
-fn boards() -> Vec<Isometry3<f64>> {
-    (0..6)
-        .map(|i| {
-            let ax = [-0.35, 0.0, 0.35, 0.2, -0.2, 0.05][i];
-            let ay = [0.3, -0.3, 0.1, 0.35, -0.25, 0.0][i];
-            let depth = [0.75, 0.85, 0.95, 0.8, 0.9, 1.0][i];
-            let fi = i as f64;
-            Isometry3::from_parts(
-                Translation3::new(0.01 * fi, -0.06, depth),
-                UnitQuaternion::from_euler_angles(core::f64::consts::PI + ax, ay, 0.1 * fi),
-            )
-        })
-        .collect()
-}
 
 /// One view: the board at `cam_from_board`, its dots detected and
 /// labelled from the layout; returns the view and the largest distance of
@@ -133,24 +99,6 @@ fn view(handle: &SimCellHandle, cam_from_board: &Isometry3<f64>) -> (BoardView, 
         },
         worst,
     )
-}
-
-/// The datasheet design: the configured grid with f = 1440 × 1360 px.
-fn datasheet(truth: &BeamPattern) -> BeamPattern {
-    let k = truth.intrinsics();
-    let nominal = CameraIntrinsics::try_new(k.width, k.height, 1440.0, 1360.0, k.cx, k.cy).unwrap();
-    BeamPattern::grid(truth.rows(), truth.cols(), 40.0, nominal).unwrap()
-}
-
-/// The mounting drawing: the true baseline 5 mm and 1.5° off.
-fn drawing(truth: &Isometry3<f64>) -> Isometry3<f64> {
-    Isometry3::from_parts(
-        Translation3::new(0.003, -0.003, 0.0025),
-        UnitQuaternion::from_axis_angle(
-            &Unit::new_normalize(Vector3::new(0.3, -0.8, 0.5)),
-            1.5f64.to_radians(),
-        ),
-    ) * truth
 }
 
 #[test]
