@@ -13,9 +13,10 @@
 //!      limit checks, an `ArmCommandMsg` published), the daemon's side
 //!      taking it contract-checked (`Sub::next`), applying the velocities
 //!      to its `JointState`s and publishing them (`JointStatesMsg`), and
-//!      [`Arm::joint_states`] on the `IpcArm` (drain to newest, staleness,
-//!      contract check, decode) until the states answering the command are
-//!      read;
+//!      [`Arm::joint_states`] on the `IpcArm` (the newest state: one
+//!      receive from a one-deep subscriber on the one-writer service;
+//!      staleness, contract check, decode) until the states answering the
+//!      command are read;
 //!    - for the breakdown: the same messages without the HAL layer (an
 //!      `ArmCommandMsg` on `Pub::publish`, the answering `JointStatesMsg`
 //!      on `Sub::next`: the contract's services and checks only), and raw
@@ -137,6 +138,35 @@ fn raw_service<const N: usize>(
         .unwrap()
 }
 
+/// The CPUs the two ends of a round trip run on: the measuring thread on
+/// the first, its peer (echo, daemon side) on the second — the same two
+/// for every block and path, so that a difference between blocks is not
+/// where the scheduler happened to put a new thread (unpinned, the same
+/// path's block medians differ by up to 2× on a 2-vCPU VM; pinned, by a
+/// few per cent). `None` with fewer than two CPUs allowed.
+fn round_trip_cpus() -> Option<(usize, usize)> {
+    let allowed = rustix::thread::sched_getaffinity(None).ok()?;
+    let mut cpus = (0..rustix::thread::CpuSet::MAX_CPU).filter(|&c| allowed.is_set(c));
+    Some((cpus.next()?, cpus.next()?))
+}
+
+/// Pins the calling thread to `cpu` (the round trips only; a refusal is
+/// printed once by `main`, and the thread runs unpinned).
+fn pin(cpu: Option<usize>) {
+    if let Some(cpu) = cpu {
+        let mut set = rustix::thread::CpuSet::new();
+        set.set(cpu);
+        let _ = rustix::thread::sched_setaffinity(None, &set);
+    }
+}
+
+/// The peer thread's CPU ([`round_trip_cpus`]).
+fn peer_cpu() -> Option<usize> {
+    PEER_CPU.get().copied().flatten()
+}
+
+static PEER_CPU: std::sync::OnceLock<Option<usize>> = std::sync::OnceLock::new();
+
 fn node() -> Node<iox::Service> {
     NodeBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -155,6 +185,7 @@ fn raw_block<const P: usize, const Q: usize, const COPY: bool>(tag: &str, out: &
     let (ping2, pong2) = (ping.clone(), pong.clone());
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let echo = std::thread::spawn(move || {
+        pin(peer_cpu());
         let node = node();
         let sub = raw_service::<P>(&node, &ping2)
             .subscriber_builder()
@@ -233,6 +264,7 @@ fn hal_block(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm, out: &mut Vec<u64>) 
     let states = hc::service_name(tag, "arm", "joint_states").unwrap();
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let daemon = std::thread::spawn(move || {
+        pin(peer_cpu());
         let ipc = Ipc::new(false).unwrap();
         let sub = ipc.subscriber::<ArmCommandMsg>(&cmd).unwrap();
         let publ = ipc.publisher::<JointStatesMsg>(&states).unwrap();
@@ -285,6 +317,7 @@ fn msg_block(tag: &str, out: &mut Vec<u64>) {
     let (cmd2, states2) = (cmd.clone(), states.clone());
     let (ready_tx, ready_rx) = std::sync::mpsc::channel();
     let daemon = std::thread::spawn(move || {
+        pin(peer_cpu());
         let ipc = Ipc::new(false).unwrap();
         let sub = ipc.subscriber::<ArmCommandMsg>(&cmd2).unwrap();
         let publ = ipc.publisher::<JointStatesMsg>(&states2).unwrap();
@@ -379,18 +412,41 @@ fn call_costs(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm) -> Vec<(&'static st
             assert!(raw_sub.receive().unwrap().is_some());
         }),
     ));
-    // The raw pair on services with one setting of the contract's each
-    // (iceoryx2's defaults: 2 publishers, 8 subscribers, buffer 2,
-    // history 0), then all of them.
-    let settings: [(&'static str, usize, usize, usize, usize); 6] = [
-        ("raw, defaults spelled out", 2, 8, 2, 0),
-        ("raw, 4 publishers", 4, 8, 2, 0),
-        ("raw, 16 subscribers", 2, 16, 2, 0),
-        ("raw, buffer 8", 2, 8, 8, 0),
-        ("raw, history 1", 2, 8, 2, 1),
-        ("raw, the contract's settings (4, 16, 8, 1)", 4, 16, 8, 1),
+    // The raw pair on services with one setting each (iceoryx2's
+    // defaults: 2 publishers, 8 subscribers, buffer 2, history 0; the
+    // subscriber's own buffer the service's), then the contract's two
+    // kinds ([`hc::Flow`]), and the 16 subscribers of its first version.
+    // (what, publishers, subscribers, buffer, history, the subscriber's
+    // own buffer)
+    type Setting = (&'static str, usize, usize, usize, usize, Option<usize>);
+    let settings: [Setting; 9] = [
+        ("raw, defaults spelled out", 2, 8, 2, 0, None),
+        ("raw, 1 publisher", 1, 8, 2, 0, None),
+        ("raw, 4 publishers", 4, 8, 2, 0, None),
+        ("raw, 16 subscribers", 2, 16, 2, 0, None),
+        ("raw, buffer 8", 2, 8, 8, 0, None),
+        ("raw, buffer 8, subscriber's 1", 2, 8, 8, 0, Some(1)),
+        ("raw, history 1", 2, 8, 2, 1, None),
+        (
+            "raw, the contract's state settings",
+            hc::Flow::State.max_publishers(),
+            hc::MAX_SUBSCRIBERS,
+            hc::SUBSCRIBER_BUFFER,
+            hc::Flow::State.history(),
+            Some(hc::NEWEST_BUFFER),
+        ),
+        (
+            "raw, the contract's request settings",
+            hc::Flow::Request.max_publishers(),
+            hc::MAX_SUBSCRIBERS,
+            hc::SUBSCRIBER_BUFFER,
+            hc::Flow::Request.history(),
+            None,
+        ),
     ];
-    for (i, (what, publishers, subscribers, buffer, history)) in settings.into_iter().enumerate() {
+    for (i, (what, publishers, subscribers, buffer, history, own)) in
+        settings.into_iter().enumerate()
+    {
         let name = ServiceName::new(&format!("hotcell-bench/{tag}/raw/settings{i}")).unwrap();
         let svc = node
             .service_builder(&name)
@@ -403,8 +459,12 @@ fn call_costs(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm) -> Vec<(&'static st
             .enable_safe_overflow(true)
             .open_or_create()
             .unwrap();
+        let mut sub = svc.subscriber_builder();
+        if let Some(own) = own {
+            sub = sub.buffer_size(own);
+        }
         let p = svc.publisher_builder().create().unwrap();
-        let r = svc.subscriber_builder().create().unwrap();
+        let r = sub.create().unwrap();
         out.push((
             what,
             per_call(|| {
@@ -716,6 +776,17 @@ fn main() {
         "1. iceoryx2 round trips between two threads (busy-polling): {BLOCKS} alternating blocks \
          per path of {BLOCK} after {WARMUP} warm-up"
     );
+    // Both ends pinned, each to its own CPU, for every block of every path.
+    let affinity = rustix::thread::sched_getaffinity(None).ok();
+    let cpus = round_trip_cpus();
+    PEER_CPU.set(cpus.map(|c| c.1)).unwrap();
+    match cpus {
+        Some((me, peer)) => {
+            pin(Some(me));
+            println!("  (the measuring thread on CPU {me}, its peer on CPU {peer})");
+        }
+        None => println!("  (fewer than two CPUs allowed: the threads run unpinned)"),
+    }
     let mut ns: [Vec<u64>; 5] = core::array::from_fn(|_| Vec::with_capacity(BLOCKS * BLOCK));
     // The HAL path's messages: a 96-byte command, 224-byte states.
     const CMD: usize = size_of::<ArmCommandMsg>() / 8;
@@ -764,6 +835,10 @@ fn main() {
     println!("{}", rt_line(raw_sized_name, &raw_sized));
     println!("{}", rt_line(raw_copied_name, &raw_copied));
     let ratio = hal.p50 / raw.p50;
+    // Unpinned again: the daemons of part 3 inherit this thread's CPUs.
+    if let Some(a) = &affinity {
+        let _ = rustix::thread::sched_setaffinity(None, a);
+    }
     println!();
     println!("1b. per-call costs, one thread, no peer (ns per call, best of 3 × {CALLS})");
     let costs = call_costs(&format!("{tag}-costs"), &open_arm);

@@ -70,6 +70,10 @@ tail -n 1 "$stage/etc/hotcell/cell.toml" | grep -qx "# edited" \
     || { echo "check-deploy: FAIL: a second install.sh overwrote the edited config" >&2; exit 1; }
 "$stage/usr/local/bin/hotcell" check "$stage/etc/hotcell/cell.toml" >/dev/null \
     || { echo "check-deploy: FAIL: the installed config does not check" >&2; exit 1; }
+grep -q '^\[recording\]' "$stage/etc/hotcell/cell.toml" \
+    || { echo "check-deploy: FAIL: the installed config has no [recording] section (a deployed cell records every run)" >&2; exit 1; }
+[[ $(grep -c '^\[recording\]' "$stage/etc/hotcell/cell.toml") -eq 1 ]] \
+    || { echo "check-deploy: FAIL: a second install.sh added a second [recording] section" >&2; exit 1; }
 cmp -s "$here/deploy/hotcell.service" "$stage/etc/systemd/system/hotcell.service" \
     || { echo "check-deploy: FAIL: the installed unit differs from deploy/hotcell.service" >&2; exit 1; }
 cmp -s "$here/deploy/hotcell-control@.service" "$stage/etc/systemd/system/hotcell-control@.service" \

@@ -75,6 +75,20 @@ if [[ -e "$dest/etc/hotcell/cell.toml" ]]; then
 else
     install -m 0640 "${owner[@]}" "$config" "$dest/etc/hotcell/cell.toml"
     say "installed /etc/hotcell/cell.toml from $config"
+    # A deployed cell records every run (issue 8): a config without a
+    # [recording] section (the simulated cell's: its test runs must not
+    # record) gets the deployed one.
+    if ! grep -q '^\[recording\]' "$dest/etc/hotcell/cell.toml"; then
+        cat >> "$dest/etc/hotcell/cell.toml" <<'TOML'
+
+# Added by scripts/install.sh: every run of the daemon is recorded.
+[recording]
+directory = "/var/lib/hotcell/recordings"
+keep = 50
+compression = "zstd"
+TOML
+        say "added a [recording] section to /etc/hotcell/cell.toml (/var/lib/hotcell/recordings, newest 50)"
+    fi
 fi
 
 install -D -m 0644 "$here/udev/99-hotcell.rules" "$dest/etc/udev/rules.d/99-hotcell.rules"

@@ -31,6 +31,7 @@
 //! | `[inspection]` | the structured-light scan that finds the work piece: `sensor`, `radius`, `depth`, `pan`, `tilt` ranges, `overlap` |
 //! | `[[fault]]` | faults to inject into simulated devices |
 //! | `[[operator_input]]` | a master input device (the operator's `[v_m; Ω_m]`): `kind = "sim"` (the simulated operator's hand), `kind = "evdev"` (a SpaceMouse or joystick through Linux evdev) or `kind = "cobot"` (the `[cobot]` in free mode, its handle's velocity) |
+//! | `[recording]` | how `hotcell run` records every run: `directory`, `keep`, `compression`, `enabled` ([`RecordingSection`]) |
 //!
 //! Every device has a `name` unique in the whole cell (arm joints, cobot
 //! wheels and the cylinder included) and a `backend` table chosen by its
@@ -206,6 +207,9 @@ pub struct CellConfig {
     pub fault: Vec<Spanned<FaultConfig>>,
     /// `[[operator_input]]`: the master input devices.
     pub operator_input: Vec<Spanned<OperatorInputConfig>>,
+    /// `[recording]`: how the daemon records its runs (absent: it records
+    /// only when asked on its command line).
+    pub recording: Option<Spanned<RecordingSection>>,
     source: Source,
 }
 
@@ -238,6 +242,8 @@ struct Document {
     fault: Vec<Spanned<FaultConfig>>,
     #[serde(default)]
     operator_input: Vec<Spanned<OperatorInputConfig>>,
+    #[serde(default)]
+    recording: Option<Spanned<RecordingSection>>,
 }
 
 impl Document {
@@ -255,6 +261,7 @@ impl Document {
             inspection: self.inspection,
             fault: self.fault,
             operator_input: self.operator_input,
+            recording: self.recording,
             source,
         }
     }
@@ -1642,5 +1649,92 @@ impl InspectionSection {
             )),
             _ => Ok(()),
         }
+    }
+}
+
+/// `[recording]`: how `hotcell run` records every run — one MCAP file per
+/// run in `directory` (`<cell>-YYYYmmddTHHMMSSZ.mcap`), the cell's oldest
+/// beyond `keep` deleted when a run starts. The daemon's command line
+/// overrides each key (`--record-dir`, `--record-keep`,
+/// `--record-compression`; `--record FILE` records to one file instead,
+/// `--no-record` records nothing); without the section the daemon records
+/// only when asked there.
+///
+/// ```toml
+/// [recording]
+/// directory = "/var/lib/hotcell/recordings"   # relative: to the daemon's working directory
+/// keep = 50                                   # 0: keep all (default 50)
+/// compression = "zstd"                        # or "none" (default "zstd")
+/// enabled = true                              # false: record nothing unless asked (default true)
+/// ```
+#[derive(Debug, Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordingSection {
+    /// The directory the runs are recorded into (created when missing); a
+    /// relative path is taken from the daemon's working directory.
+    pub directory: Spanned<String>,
+    /// How many of the cell's recordings to keep there (0: all).
+    #[serde(default = "default_recording_keep")]
+    pub keep: Spanned<usize>,
+    /// The recordings' chunk compression.
+    #[serde(default)]
+    pub compression: RecordingCompression,
+    /// Whether runs are recorded (`false` keeps the settings for
+    /// `--record-dir` and records nothing otherwise).
+    #[serde(default = "default_recording_enabled")]
+    pub enabled: bool,
+}
+
+/// `[recording] keep` when absent: the daemon's default.
+pub const DEFAULT_RECORDING_KEEP: usize = 50;
+
+fn default_recording_keep() -> Spanned<usize> {
+    Spanned::new(0..0, DEFAULT_RECORDING_KEEP)
+}
+
+const fn default_recording_enabled() -> bool {
+    true
+}
+
+/// `[recording] compression`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum RecordingCompression {
+    /// `"none"`: uncompressed chunks.
+    None,
+    /// `"zstd"`: zstd chunks (the default).
+    #[default]
+    Zstd,
+}
+
+impl From<RecordingCompression> for hotcell_runtime::record::Compression {
+    fn from(c: RecordingCompression) -> Self {
+        match c {
+            RecordingCompression::None => Self::None,
+            RecordingCompression::Zstd => Self::Zstd,
+        }
+    }
+}
+
+impl RecordingSection {
+    /// The recording directory.
+    #[must_use]
+    pub fn directory(&self) -> std::path::PathBuf {
+        std::path::PathBuf::from(self.directory.get_ref())
+    }
+
+    /// Checks the directory: not empty, no NUL byte.
+    ///
+    /// # Errors
+    /// A [`ValueError`] at the directory's value naming the key.
+    pub fn check(&self) -> Result<(), ValueError> {
+        let dir = self.directory.get_ref();
+        if dir.trim().is_empty() || dir.contains('\0') {
+            return Err(ValueError::invalid(
+                self.directory.span(),
+                format!("[recording]: `directory` {dir:?} must be a path (not empty, no NUL byte)"),
+            ));
+        }
+        Ok(())
     }
 }

@@ -28,6 +28,13 @@
 //!   the wheels to φ = 0 and the cylinder to rest, and its heartbeat
 //!   stopping puts the cell in its safe state.
 //!
+//! Both take the simulated cell's seed from the daemon's run facts
+//! (`daemon/info`, printed at the start): `teleauto-cut` refuses a
+//! `--seed` that is not the daemon's (exit 2: its controller is seeded as
+//! in process and its figures scored against the daemon's simulator, so
+//! only the daemon's seed reproduces the in-process cut); the cobot
+//! controller does not use the seed (its tape records it) and only warns.
+//!
 //! Both: `--record FILE.mcap` writes the controller's HAL tape (the format
 //! of `hotcell demo --record`, `hotcell_runtime::replay`), which `hotcell
 //! replay FILE.mcap` re-runs, comparing every command bit for bit; no
@@ -56,8 +63,8 @@ use hotcell_hal::force::ForceSensorBias as _;
 use hotcell_hal::wheel::SteeredWheel as _;
 use hotcell_runtime::hal_backend::{self, IpcCobot, IpcForceSensor};
 use hotcell_runtime::ipc::{
-    self, CycleDoneMsg, HeartbeatMsg, Ipc, LOOP_FREE_RUNNING, LoopStatsMsg, Pub, SAFETY_ARMED,
-    SAFETY_SAFE, SafetyStateMsg, Sub,
+    self, CycleDoneMsg, DaemonInfoMsg, HeartbeatMsg, Ipc, LOOP_FREE_RUNNING, LoopStatsMsg, Pub,
+    SAFETY_ARMED, SAFETY_SAFE, SafetyStateMsg, Sub,
 };
 use hotcell_runtime::replay::Tape;
 
@@ -76,8 +83,10 @@ pub(crate) struct ControlArgs {
     /// The daemon's cell name (`hotcell run --name`; default: the config's).
     #[arg(long, global = true, value_name = "NAME")]
     cell: Option<String>,
-    /// The simulated cell's seed (default: the config's); must be the
-    /// daemon's (`hotcell run --seed`).
+    /// The simulated cell's seed (default: the daemon's, from its
+    /// `daemon/info`). `teleauto-cut` refuses one that is not the
+    /// daemon's (exit 2); the cobot controller does not use it (only its
+    /// tape records it) and warns.
     #[arg(long, global = true)]
     seed: Option<u64>,
     /// Record the controller at the HAL boundary into this MCAP file
@@ -133,9 +142,6 @@ pub(crate) fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
         Ok(c) => c,
         Err(e) => return Ok(bad(&e.to_string())),
     };
-    if let Some(s) = args.seed {
-        config.cell.get_mut().seed = s;
-    }
     if !(args.wait.is_finite() && args.wait > 0.0) {
         return Ok(bad(&format!(
             "--wait {}: not a positive number of seconds",
@@ -157,6 +163,7 @@ pub(crate) fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
     let ipc = Ipc::new(true).context("starting iceoryx2")?;
     let safety: Sub<SafetyStateMsg> =
         ipc.subscriber(&ipc::service_name(&cell, "daemon", "safety")?)?;
+    let info: Sub<DaemonInfoMsg> = ipc.subscriber(&ipc::service_name(&cell, "daemon", "info")?)?;
     let Some(first) = first_contact(&safety, wait)? else {
         if stop_requested() {
             let _ = writeln!(std::io::stderr(), "error: interrupted by SIGINT/SIGTERM");
@@ -170,6 +177,24 @@ pub(crate) fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
         );
         return Ok(ExitCode::FAILURE);
     };
+    // The daemon's run facts: its seed is the cell's.
+    let info = daemon_info(&info, wait)?;
+    let cut = matches!(args.controller, Controller::TeleautoCut);
+    match choose_seed(args.seed, info.map(|i| i.seed), config.seed(), cut) {
+        Ok((seed, note)) => {
+            let mut o = std::io::stdout().lock();
+            match &info {
+                Some(i) => writeln!(o, "hotcell control: daemon: {}", i.describe())?,
+                None => writeln!(o, "hotcell control: daemon: no run facts on daemon/info")?,
+            }
+            writeln!(o, "hotcell control: seed {seed}")?;
+            if let Some(n) = note {
+                let _ = writeln!(std::io::stderr(), "warning: {n}");
+            }
+            config.cell.get_mut().seed = seed;
+        }
+        Err(e) => return Ok(bad(&e)),
+    }
     let tape = match &args.record {
         Some(p) => Some(
             Tape::create(p).with_context(|| format!("creating the recording {}", p.display()))?,
@@ -230,6 +255,59 @@ pub(crate) fn run(args: &ControlArgs) -> anyhow::Result<ExitCode> {
 fn bad(msg: &str) -> ExitCode {
     let _ = writeln!(std::io::stderr(), "error: {msg}");
     ExitCode::from(BAD_CONFIG)
+}
+
+/// The daemon's run facts (`daemon/info`, its history), within `wait`
+/// and at most a second; none from a daemon that does not publish them.
+fn daemon_info(info: &Sub<DaemonInfoMsg>, wait: Duration) -> anyhow::Result<Option<DaemonInfoMsg>> {
+    let started = Instant::now();
+    while started.elapsed() < wait.min(Duration::from_secs(1)) && !stop_requested() {
+        if let Some(m) = info.latest()? {
+            return Ok(Some(m));
+        }
+        std::thread::sleep(Duration::from_micros(200));
+    }
+    Ok(None)
+}
+
+/// The seed the controller runs with, and a warning to print: the
+/// daemon's (`daemon`) unless `--seed` (`given`) says otherwise; the
+/// config's when the daemon published none. `cut`: the teleauto cut,
+/// whose controller is seeded as in process and whose figures are scored
+/// against the daemon's simulator, refuses a `--seed` that is not the
+/// daemon's (the message); the cobot controller does not use the seed
+/// (its tape records it), so another is only warned about.
+fn choose_seed(
+    given: Option<u64>,
+    daemon: Option<u64>,
+    config: u64,
+    cut: bool,
+) -> Result<(u64, Option<String>), String> {
+    match (given, daemon) {
+        (None, Some(d)) => Ok((d, None)),
+        (Some(g), Some(d)) if g == d => Ok((g, None)),
+        (Some(g), Some(d)) if cut => Err(format!(
+            "--seed {g} is not the daemon's seed {d} (`hotcell run --seed`): the teleauto cut needs the daemon's (its controller is seeded as in process, its figures scored against the daemon's simulator); leave --seed out to take the daemon's"
+        )),
+        (Some(g), Some(d)) => Ok((
+            g,
+            Some(format!(
+                "--seed {g} is not the daemon's seed {d}: the cobot controller does not use it; its tape records {g}"
+            )),
+        )),
+        (Some(g), None) => Ok((
+            g,
+            Some(format!(
+                "the daemon publishes no run facts (daemon/info): --seed {g} not checked against its seed"
+            )),
+        )),
+        (None, None) => Ok((
+            config,
+            Some(format!(
+                "the daemon publishes no run facts (daemon/info): the config's seed {config}, which must be the daemon's"
+            )),
+        )),
+    }
 }
 
 /// The daemon's first safety message within `wait`, if any.
@@ -708,5 +786,31 @@ impl CobotRun {
                 Ok(ExitCode::FAILURE)
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::choose_seed;
+
+    #[test]
+    fn the_seed_is_the_daemons_and_the_cut_refuses_another() {
+        // No --seed: the daemon's, whatever the config says.
+        assert_eq!(choose_seed(None, Some(11), 1, true), Ok((11, None)));
+        assert_eq!(choose_seed(None, Some(11), 1, false), Ok((11, None)));
+        // The daemon's, given: no complaint.
+        assert_eq!(choose_seed(Some(11), Some(11), 1, true), Ok((11, None)));
+        // Another: the cut refuses, naming both; the cobot warns.
+        let e = choose_seed(Some(12), Some(11), 1, true).unwrap_err();
+        assert!(
+            e.starts_with("--seed 12 is not the daemon's seed 11"),
+            "{e}"
+        );
+        let (seed, note) = choose_seed(Some(12), Some(11), 1, false).unwrap();
+        assert_eq!(seed, 12);
+        assert!(note.is_some_and(|n| n.contains("does not use it")));
+        // A daemon without daemon/info: as given, else the config's.
+        assert_eq!(choose_seed(Some(5), None, 1, true).map(|r| r.0), Ok(5));
+        assert_eq!(choose_seed(None, None, 1, true).map(|r| r.0), Ok(1));
     }
 }

@@ -49,7 +49,7 @@ impl IpcArm {
         limits: Vec<JointLimits>,
         stale_after: Duration,
     ) -> Result<Self, IpcError> {
-        let sub = ipc.subscriber(&ipc::service_name(cell, arm, "joint_states")?)?;
+        let sub = ipc.newest(&ipc::service_name(cell, arm, "joint_states")?)?;
         let command_pub = ipc.publisher(&ipc::service_name(cell, arm, "command")?)?;
         Ok(Self {
             states: Newest::new(sub, stale_after),

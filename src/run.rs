@@ -12,7 +12,10 @@
 //! decorators; publishes the safety state (and every 10 cycles the loop
 //! statistics); takes the armed controller's tare, pan/tilt, projector and
 //! grab requests and answers each at once, or in the cycle its driver has
-//! done it (a grab's frame is written into a loaned image sample). The service names and message layouts are those of
+//! done it (a grab's frame is written into a loaned image sample). At
+//! start it publishes its run facts once (`daemon/info`: seed, period,
+//! mode, backends; `hotcell status` prints them, `hotcell control` takes
+//! the seed from them). The service names and message layouts are those of
 //! `hotcell_runtime::ipc` (see `runtime/README.md`). Nothing in the loop
 //! blocks on I/O: a grab is submitted to the camera's driver task and its
 //! frame published in the cycle it is there (given up on after 1 s); only
@@ -149,17 +152,21 @@ pub(crate) struct RunArgs {
     record: Option<PathBuf>,
     /// Record every run into this directory instead, one file per run
     /// named by the cell and its start time (UTC):
-    /// `DIR/<cell>-YYYYmmddTHHMMSSZ.mcap` (the deployed unit records so).
+    /// `DIR/<cell>-YYYYmmddTHHMMSSZ.mcap` (default: the config's
+    /// `[recording] directory`, when enabled there).
     #[arg(long, value_name = "DIR")]
     record_dir: Option<PathBuf>,
-    /// With --record-dir: keep the newest N recordings of this cell there,
-    /// deleting older ones when a run starts (0: keep all).
-    #[arg(long, default_value_t = 50, value_name = "N")]
-    record_keep: usize,
-    /// The recording's chunk compression: `zstd` or `none`.
-    #[arg(long, default_value_t = hotcell_runtime::record::Compression::Zstd, value_name = "C")]
-    record_compression: hotcell_runtime::record::Compression,
-    /// Do not record (overrides --record and --record-dir).
+    /// With a recording directory: keep the newest N recordings of this
+    /// cell there, deleting older ones when a run starts (0: keep all;
+    /// default: the config's `[recording] keep`, else 50).
+    #[arg(long, value_name = "N")]
+    record_keep: Option<usize>,
+    /// The recording's chunk compression: `zstd` or `none` (default: the
+    /// config's `[recording] compression`, else `zstd`).
+    #[arg(long, value_name = "C")]
+    record_compression: Option<hotcell_runtime::record::Compression>,
+    /// Do not record (overrides --record, --record-dir and the config's
+    /// `[recording]`).
     #[arg(long)]
     no_record: bool,
     /// The simulated cell's seed (default: the config's).
@@ -523,14 +530,15 @@ struct ForcePort {
     wrench_pub: Pub<ForceSampleMsg>,
     /// `<sensor>/tare`: the armed controller's tare requests.
     tare_sub: Sub<ForceTareMsg>,
-    /// Tares applied (published in every sample).
-    tares: u32,
-    /// A tare asked for that its driver, still busy with the cycle's
-    /// read, takes in the next cycle.
-    tare_held: bool,
-    /// A tare its driver had not done within the reply wait: taken (and
-    /// its sample published) in a later cycle.
-    tare_in_flight: Option<Instant>,
+    /// The last tare done, `(controller_id, sequence)`, and its outcome
+    /// (acknowledged in every sample).
+    tare_acked: ((u64, u64), u32),
+    /// A tare asked for (`(controller_id, sequence)`) that its driver,
+    /// still busy with the cycle's read, takes in the next cycle.
+    tare_held: Option<(u64, u64)>,
+    /// A tare its driver had not done within the reply wait, since when:
+    /// taken (and its sample published) in a later cycle.
+    tare_in_flight: Option<(Instant, (u64, u64))>,
     name: usize,
     topic: Option<Topic>,
     tare_topic: Option<Topic>,
@@ -829,6 +837,9 @@ struct Daemon {
     heartbeat_sub: Sub<HeartbeatMsg>,
     safety_pub: Pub<SafetyStateMsg>,
     stats_pub: Pub<LoopStatsMsg>,
+    /// `daemon/info`: the run's facts, published once at start (handed to
+    /// late subscribers with the statistics).
+    info_pub: Pub<ipc::DaemonInfoMsg>,
     /// Commands refused (NaN, wrong length, not from the armed controller).
     refused: u64,
     /// Messages that failed to publish or receive.
@@ -1037,8 +1048,8 @@ impl Daemon {
                 task: DriverTask::spawn(&e.name, cell.force_sensor(&e.name)?)?,
                 wrench_pub: ipc.publisher(&svc(&e.name, "wrench")?)?,
                 tare_sub: ipc.subscriber(&svc(&e.name, "tare")?)?,
-                tares: 0,
-                tare_held: false,
+                tare_acked: ((0, 0), COMMAND_APPLIED),
+                tare_held: None,
                 tare_in_flight: None,
                 name: name_of(&e.name),
                 topic: topic(&svc(&e.name, "wrench")?),
@@ -1146,6 +1157,7 @@ impl Daemon {
             heartbeat_sub: ipc.subscriber(&svc("controller", "heartbeat")?)?,
             safety_pub: ipc.publisher(&svc("daemon", "safety")?)?,
             stats_pub: ipc.publisher(&svc("daemon", "loop_stats")?)?,
+            info_pub: ipc.publisher(&svc("daemon", "info")?)?,
             refused: 0,
             ipc_errors: 0,
             last_controller: 0,
@@ -1239,7 +1251,8 @@ impl Daemon {
         for f in self.forces.iter_mut().filter(|f| !busy[f.name]) {
             match f.task.wait(deadline) {
                 Poll::Ready(Ok(Reply::Wrench(s))) => {
-                    let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
+                    let (tare, error) = f.tare_acked;
+                    let m = ForceSampleMsg::new(cycle, &s).with_tare(tare, error);
                     rec(&mut self.rec, f.topic, self.now_ns, &m);
                     if f.wrench_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
@@ -1326,18 +1339,21 @@ impl Daemon {
 
     /// Takes the tare requests (`<sensor>/tare`): a sensor the armed
     /// controller asked to tare is tared through its driver task, re-read
-    /// and the cycle's sample published again, tared, with its tare count
-    /// one higher; requests from anyone else are refused.
+    /// and the cycle's sample published again, tared, acknowledging the
+    /// request (its controller id and sequence, kept in every later
+    /// sample; a failed tare is acknowledged as failed by the next
+    /// sample); requests from anyone else are refused.
     fn tares(&mut self, cycle: u64, armed: Option<u64>, faults: &mut Vec<FaultMark>) {
         let deadline = Instant::now() + self.reply_wait;
         for f in &mut self.forces {
-            let mut asked = core::mem::take(&mut f.tare_held);
+            let mut asked = f.tare_held.take();
             loop {
                 match f.tare_sub.next() {
                     Ok(Some(m)) => {
                         rec(&mut self.rec, f.tare_topic, self.now_ns, &m);
                         if armed == Some(m.controller_id) {
-                            asked = true;
+                            // One tare answers them all: the newest's.
+                            asked = Some((m.controller_id, m.sequence));
                         } else {
                             self.refused += 1;
                         }
@@ -1352,7 +1368,7 @@ impl Daemon {
             // A tare on its way: taken when it is there (one asked for
             // meanwhile waits for it); given up on after the transition
             // wait.
-            let reply = if let Some(since) = f.tare_in_flight {
+            let (reply, who) = if let Some((since, who)) = f.tare_in_flight {
                 match f.task.try_take() {
                     Poll::Pending if since.elapsed() < self.transition_wait => {
                         f.tare_held = asked;
@@ -1361,17 +1377,17 @@ impl Daemon {
                     reply => {
                         f.tare_in_flight = None;
                         f.tare_held = asked;
-                        reply
+                        (reply, who)
                     }
                 }
             } else {
-                if !asked {
+                let Some(who) = asked else {
                     continue;
-                }
+                };
                 // This cycle's read may still be owed (its reply is
                 // dropped); a driver still busy gets the tare next cycle.
                 if !f.task.wait_owed(deadline) {
-                    f.tare_held = true;
+                    f.tare_held = Some(who);
                     continue;
                 }
                 if !f.task.submit(cycle, |d| {
@@ -1383,21 +1399,25 @@ impl Daemon {
                 }
                 let reply = f.task.wait(deadline);
                 if matches!(reply, Poll::Pending) {
-                    f.tare_in_flight = Some(Instant::now());
+                    f.tare_in_flight = Some((Instant::now(), who));
                     continue;
                 }
-                reply
+                (reply, who)
             };
             match reply {
                 Poll::Ready(Ok(Reply::Wrench(s))) => {
-                    f.tares = f.tares.wrapping_add(1);
-                    let m = ForceSampleMsg::new(cycle, &s).with_tares(f.tares);
+                    f.tare_acked = (who, COMMAND_APPLIED);
+                    let m = ForceSampleMsg::new(cycle, &s).with_tare(who, COMMAND_APPLIED);
                     rec(&mut self.rec, f.topic, self.now_ns, &m);
                     if f.wrench_pub.publish(m).is_err() {
                         self.ipc_errors += 1;
                     }
                 }
-                Poll::Ready(Err((kind, e))) => mark(faults, &mut self.details, kind, f.name, e),
+                Poll::Ready(Err((kind, e))) => {
+                    // Acknowledged as failed by the next sample.
+                    f.tare_acked = (who, COMMAND_FAILED);
+                    mark(faults, &mut self.details, kind, f.name, e);
+                }
                 _ => {}
             }
         }
@@ -1774,6 +1794,7 @@ impl Daemon {
     /// since it was published (the lockstep loop holding a cycle).
     fn refresh_connections(&mut self) {
         let mut ok = self.safety_pub.update_connections() & self.stats_pub.update_connections();
+        ok &= self.info_pub.update_connections();
         for a in &self.arms {
             ok &= a.states_pub.update_connections() & a.tool.publisher.update_connections();
         }
@@ -2509,6 +2530,10 @@ impl Core {
         {
             d.ipc_errors += 1;
         }
+        // The run's facts, to subscribers that joined since.
+        if self.cycle.is_multiple_of(STATS_EVERY) && !d.info_pub.update_connections() {
+            d.ipc_errors += 1;
+        }
     }
 
     /// Whether `--duration` has elapsed.
@@ -2765,19 +2790,20 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
     let ipc = Ipc::new(true).context("starting iceoryx2")?;
     // Installs the SIGINT/SIGTERM handler (reading clears nothing yet).
     let _ = ipc::termination_requested();
-    let record_path = recording::path(args, &cell_name)?;
+    let policy = recording::policy(args, config.recording.as_ref().map(|r| r.get_ref()));
+    let record_path = recording::path(&policy, &cell_name)?;
     let recorder = match &record_path {
         Some(path) => {
-            let mut r = Recorder::create_with(path, args.record_compression)
+            let mut r = Recorder::create_with(path, policy.compression)
                 .with_context(|| format!("creating the recording {}", path.display()))?;
-            if let Some(dir) = &args.record_dir {
-                recording::prune(dir, &cell_name, args.record_keep, path);
+            if let Some(dir) = &policy.dir {
+                recording::prune(dir, &cell_name, policy.keep, path);
             }
             writeln!(
                 std::io::stdout(),
                 "hotcell run: recording to {} ({} chunks)",
                 path.display(),
-                args.record_compression
+                policy.compression
             )?;
             r.metadata(
                 "hotcell-run",
@@ -2785,6 +2811,7 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
                     ("cell".to_owned(), cell_name.clone()),
                     ("config".to_owned(), args.config.display().to_string()),
                     ("period_ns".to_owned(), period.as_nanos().to_string()),
+                    ("seed".to_owned(), config.seed().to_string()),
                 ]),
             )?;
             // A minute of messages at 1 kHz before one is dropped.
@@ -2845,13 +2872,35 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             port.tool.world_from_base = pose;
         }
     }
+    // The run's facts, once (the service's history for later clients).
+    let info = ipc::DaemonInfoMsg::new(
+        config.seed(),
+        u64::try_from(period.as_nanos()).unwrap_or(u64::MAX),
+        loop_mode(&d),
+        if host.sim.is_some() {
+            ipc::BACKENDS_SIM
+        } else {
+            0
+        } | if real_cell { ipc::BACKENDS_REAL } else { 0 },
+        if args.sim_control {
+            ipc::INFO_SIM_CONTROL
+        } else {
+            0
+        },
+    );
+    if d.info_pub.publish(info).is_err() {
+        d.ipc_errors += 1;
+    }
     let rt_report = rt::apply(RtRequest {
         fifo_priority: args.rt_priority,
         lock_memory: args.lock_memory,
     });
+    // A device that faulted re-arms only once seen healthy for longer
+    // than a late driver can hide its fault (the driver deadline).
     let sup = Supervisor::new(SupervisorConfig {
         heartbeat_deadline: args.heartbeat_deadline,
-    });
+    })
+    .with_fault_clearance(d.driver_deadline);
     d.apply_safe_state(0, d.transition_wait);
     {
         let mut o = std::io::stdout().lock();
@@ -2873,6 +2922,7 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             d.driver_deadline
         )?;
         writeln!(o, "hotcell run: {rt_report}")?;
+        writeln!(o, "hotcell run: daemon/info: {}", info.describe())?;
         writeln!(
             o,
             "hotcell run: services hotcell/{cell_name}/<device>/<stream>; safe state, waiting for a controller"
@@ -2958,19 +3008,33 @@ pub(crate) fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
         ipc.subscriber::<LoopStatsMsg>(&ipc::service_name(&name, "daemon", "loop_stats")?)?;
     let safety_sub =
         ipc.subscriber::<SafetyStateMsg>(&ipc::service_name(&name, "daemon", "safety")?)?;
+    let info_sub =
+        ipc.subscriber::<ipc::DaemonInfoMsg>(&ipc::service_name(&name, "daemon", "info")?)?;
     let timeout = Duration::from_secs_f64(if args.timeout.is_finite() && args.timeout > 0.0 {
         args.timeout
     } else {
         2.0
     });
     let started = Instant::now();
-    let (mut stats, mut safety) = (None, None);
-    while (stats.is_none() || safety.is_none()) && started.elapsed() < timeout {
+    let (mut stats, mut safety, mut info) = (None, None, None);
+    let mut answered: Option<Instant> = None;
+    while started.elapsed() < timeout {
         if let Some(m) = stats_sub.latest()? {
             stats = Some(m);
         }
         if let Some(m) = safety_sub.latest()? {
             safety = Some(m);
+        }
+        if let Some(m) = info_sub.latest()? {
+            info = Some(m);
+        }
+        // The info comes with the statistics; a daemon without it (an
+        // older build) is not waited for long.
+        if stats.is_some() && safety.is_some() {
+            let since = *answered.get_or_insert_with(Instant::now);
+            if info.is_some() || since.elapsed() > Duration::from_millis(200) {
+                break;
+            }
         }
         std::thread::sleep(Duration::from_millis(2));
     }
@@ -2995,6 +3059,10 @@ pub(crate) fn status(args: &StatusArgs) -> anyhow::Result<ExitCode> {
             ""
         }
     )?;
+    match info {
+        Some(i) => writeln!(o, "daemon: {}", i.describe())?,
+        None => writeln!(o, "daemon: no run facts on daemon/info")?,
+    }
     let (what, missed) = if lockstep {
         // No deadlines: the wall time each cycle waited for the armed
         // controller, and the waits it did not answer in time.
@@ -3114,25 +3182,64 @@ pub(crate) fn estop(args: &EStopArgs) -> anyhow::Result<ExitCode> {
 }
 
 /// The recording policy of `hotcell run`: `--record FILE`, or one file
-/// per run in `--record-dir DIR` named by the cell and its start time,
-/// the oldest pruned beyond `--record-keep`; `--no-record` wins.
+/// per run in a directory (`--record-dir DIR`, else the config's
+/// `[recording] directory` when enabled) named by the cell and its start
+/// time, the oldest pruned beyond `--record-keep` (else the config's
+/// `keep`, else 50); `--no-record` wins.
 mod recording {
     use std::path::{Path, PathBuf};
     use std::time::{SystemTime, UNIX_EPOCH};
 
     use anyhow::Context as _;
+    use hotcell::config::{DEFAULT_RECORDING_KEEP, RecordingSection};
+    use hotcell_runtime::record::Compression;
 
     use super::RunArgs;
 
-    /// Where this run records, if it does (the directory is created).
-    pub(super) fn path(args: &RunArgs, cell: &str) -> anyhow::Result<Option<PathBuf>> {
-        if args.no_record {
-            return Ok(None);
+    /// What a run records: the command line over the config.
+    #[derive(Debug, Clone, PartialEq, Eq)]
+    pub(super) struct Policy {
+        /// `--record FILE`.
+        pub(super) file: Option<PathBuf>,
+        /// The directory of one file per run (none with `--record`).
+        pub(super) dir: Option<PathBuf>,
+        /// Recordings of the cell kept in `dir` (0: all).
+        pub(super) keep: usize,
+        /// The chunk compression.
+        pub(super) compression: Compression,
+    }
+
+    /// The policy of `args` over the config's `[recording]` (`config`).
+    pub(super) fn policy(args: &RunArgs, config: Option<&RecordingSection>) -> Policy {
+        let file = args.record.clone().filter(|_| !args.no_record);
+        let dir = match (&file, args.no_record) {
+            (Some(_), _) | (None, true) => None,
+            (None, false) => args.record_dir.clone().or_else(|| {
+                config
+                    .filter(|c| c.enabled)
+                    .map(RecordingSection::directory)
+            }),
+        };
+        Policy {
+            file,
+            dir,
+            keep: args
+                .record_keep
+                .or_else(|| config.map(|c| *c.keep.get_ref()))
+                .unwrap_or(DEFAULT_RECORDING_KEEP),
+            compression: args
+                .record_compression
+                .or_else(|| config.map(|c| c.compression.into()))
+                .unwrap_or_default(),
         }
-        if let Some(p) = &args.record {
+    }
+
+    /// Where this run records, if it does (the directory is created).
+    pub(super) fn path(policy: &Policy, cell: &str) -> anyhow::Result<Option<PathBuf>> {
+        if let Some(p) = &policy.file {
             return Ok(Some(p.clone()));
         }
-        let Some(dir) = &args.record_dir else {
+        let Some(dir) = &policy.dir else {
             return Ok(None);
         };
         std::fs::create_dir_all(dir)
@@ -3235,6 +3342,63 @@ mod recording {
 
         fn at(secs: u64) -> String {
             utc_stamp(UNIX_EPOCH + Duration::from_secs(secs))
+        }
+
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            run: RunArgs,
+        }
+
+        fn policy_of(flags: &[&str], config: Option<&str>) -> Policy {
+            use clap::Parser as _;
+            let args = Cli::parse_from(["run", "cell.toml"].iter().chain(flags)).run;
+            let text = config.map(|c| format!("[cell]\nname = \"c\"\n[recording]\n{c}\n"));
+            let cell = text.map(|t| hotcell::config::parse(&t, "cell.toml").unwrap());
+            policy(
+                &args,
+                cell.as_ref()
+                    .and_then(|c| c.recording.as_ref())
+                    .map(|r| r.get_ref()),
+            )
+        }
+
+        #[test]
+        fn the_command_line_overrides_the_config_key_by_key() {
+            let p = |dir: Option<&str>, keep, compression| Policy {
+                file: None,
+                dir: dir.map(PathBuf::from),
+                keep,
+                compression,
+            };
+            // Neither: no recording, the defaults.
+            assert_eq!(policy_of(&[], None), p(None, 50, Compression::Zstd));
+            let cfg = Some("directory = \"/r\"\nkeep = 3\ncompression = \"none\"");
+            assert_eq!(policy_of(&[], cfg), p(Some("/r"), 3, Compression::None));
+            assert_eq!(
+                policy_of(&["--record-dir", "/x", "--record-keep", "7"], cfg),
+                p(Some("/x"), 7, Compression::None)
+            );
+            assert_eq!(
+                policy_of(&["--record-compression", "zstd"], cfg),
+                p(Some("/r"), 3, Compression::Zstd)
+            );
+            assert_eq!(
+                policy_of(&["--no-record"], cfg),
+                p(None, 3, Compression::None)
+            );
+            let file = policy_of(&["--record", "/f.mcap"], cfg);
+            assert_eq!(
+                (file.file, file.dir),
+                (Some(PathBuf::from("/f.mcap")), None)
+            );
+            // Disabled in the config: only the command line's directory.
+            let off = Some("directory = \"/r\"\nenabled = false");
+            assert_eq!(policy_of(&[], off), p(None, 50, Compression::Zstd));
+            assert_eq!(
+                policy_of(&["--record-dir", "/x"], off),
+                p(Some("/x"), 50, Compression::Zstd)
+            );
         }
 
         #[test]

@@ -326,7 +326,7 @@ impl IpcSensors {
         }
         for a in &config.arm {
             let name = a.get_ref().name();
-            let sub = ipc.subscriber(&ipc::service_name(&at.cell, name, "joint_states")?)?;
+            let sub = ipc.newest(&ipc::service_name(&at.cell, name, "joint_states")?)?;
             s.joints.insert(name.to_owned(), Newest::new(sub, at.wait));
         }
         Ok(s)

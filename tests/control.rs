@@ -508,6 +508,77 @@ fn without_a_daemon_the_controllers_fail_clearly() {
     }
 }
 
+/// The daemon publishes its run facts on `daemon/info` (history: a
+/// client joining later gets them): `hotcell status` prints them, and
+/// `hotcell control` takes the daemon's seed (`hotcell run --seed 11`, not
+/// the config's 1) when `--seed` is not given; the teleauto cut refuses
+/// another (exit 2, naming both), the cobot controller only warns.
+#[test]
+fn controllers_take_the_daemons_seed_and_the_cut_refuses_another() {
+    let _serial = serial();
+    let cell = format!("sim-cell-control-seed-{}", std::process::id());
+    let (daemon, mut out) = start_daemon(
+        &cell,
+        &[
+            "--seed",
+            "11",
+            "--sim-control",
+            "--lockstep",
+            "--lockstep-timeout",
+            "2",
+        ],
+    );
+    let mut reap = Reap(vec![daemon]);
+    // Well after the start: the facts come as the service's history.
+    std::thread::sleep(Duration::from_millis(300));
+    let o = hotcell(&["status", "--name", &cell]).output().unwrap();
+    let text = output::text(&o);
+    assert!(o.status.success(), "{text}");
+    assert!(
+        text.contains("daemon: seed 11, 1000 Hz (period 1000000 ns), lockstep, simulated backends, sim-control, pid "),
+        "{text}"
+    );
+    let o = hotcell(&[
+        "control",
+        CONFIG,
+        "teleauto-cut",
+        "--cell",
+        &cell,
+        "--seed",
+        "12",
+        "--wait",
+        "5",
+    ])
+    .output()
+    .unwrap();
+    let text = output::text(&o);
+    assert_eq!(o.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("--seed 12 is not the daemon's seed 11"),
+        "{text}"
+    );
+    let cobot = |extra: &[&str]| {
+        let mut args = vec![
+            "control", CONFIG, "cobot", "--cell", &cell, "--cycles", "5", "--wait", "5",
+        ];
+        args.extend_from_slice(extra);
+        let o = hotcell(&args).output().unwrap();
+        let text = output::text(&o);
+        assert!(o.status.success(), "{text}");
+        text
+    };
+    let text = cobot(&[]);
+    assert!(text.contains("hotcell control: seed 11\n"), "{text}");
+    assert!(!text.contains("warning"), "{text}");
+    let text = cobot(&["--seed", "12"]);
+    assert!(text.contains("hotcell control: seed 12\n"), "{text}");
+    assert!(
+        text.contains("warning: --seed 12 is not the daemon's seed 11"),
+        "{text}"
+    );
+    stop_daemon(reap.0.pop().unwrap(), &mut out);
+}
+
 /// A bad config is exit 2, before any daemon is looked for.
 #[test]
 fn a_bad_config_is_exit_2() {
@@ -519,16 +590,19 @@ fn a_bad_config_is_exit_2() {
 
 /// `hotcell run --record-dir DIR --record-keep 2`: every run records into
 /// its own zstd-compressed file `DIR/<cell>-YYYYmmddTHHMMSSZ[-N].mcap`
-/// (the run's metadata naming the cell), the oldest beyond two deleted;
-/// `--no-record` records nothing.
+/// (the run's metadata naming the cell and its seed), the oldest beyond
+/// two deleted; `--no-record` records nothing. The same from a config's
+/// `[recording]` section alone (its directory, keep count and
+/// compression), the command line overriding it key by key; a garbage
+/// value there is exit 2 naming the key.
 #[test]
 fn every_run_records_into_the_recording_directory_the_oldest_pruned() {
     let _serial = serial();
     let cell = format!("sim-cell-control-rec-{}", std::process::id());
     let dir = out_dir().join(format!("recordings-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let files = || {
-        let mut v: Vec<String> = std::fs::read_dir(&dir)
+    let files_in = |dir: &Path| {
+        let mut v: Vec<String> = std::fs::read_dir(dir)
             .map(|d| {
                 d.map(|e| e.unwrap().file_name().into_string().unwrap())
                     .collect()
@@ -537,6 +611,7 @@ fn every_run_records_into_the_recording_directory_the_oldest_pruned() {
         v.sort();
         v
     };
+    let files = || files_in(&dir);
     let run = |extra: &[&str]| {
         let mut args = vec![
             "run",
@@ -584,6 +659,7 @@ fn every_run_records_into_the_recording_directory_the_oldest_pruned() {
         assert_eq!(stamp.as_bytes()[15], b'Z', "{name}");
         let rec = hotcell_runtime::record::Recording::read(&path).unwrap();
         assert_eq!(rec.metadata["hotcell-run"]["cell"], cell);
+        assert_eq!(rec.metadata["hotcell-run"]["seed"], "1", "sim-cell.toml's");
         assert!(!rec.messages.is_empty());
         seen.push(name);
     }
@@ -592,6 +668,98 @@ fn every_run_records_into_the_recording_directory_the_oldest_pruned() {
     newest.sort();
     assert_eq!(files(), newest, "runs {seen:?}");
     let _ = std::fs::remove_dir_all(&dir);
+
+    // The config's `[recording]`, no recording flag: its directory, its
+    // keep count (1) and compression (none).
+    let pid = std::process::id();
+    let cfg_dir = out_dir().join(format!("recordings-cfg-{pid}"));
+    let _ = std::fs::remove_dir_all(&cfg_dir);
+    let sim_cell = std::fs::read_to_string(root().join(CONFIG)).unwrap();
+    let with_recording = |name: &str, section: &str| {
+        let path = out_dir().join(format!("{name}-{pid}.toml"));
+        std::fs::write(&path, format!("{sim_cell}\n[recording]\n{section}\n")).unwrap();
+        path
+    };
+    let cfg = with_recording(
+        "recording",
+        &format!(
+            "directory = \"{}\"\nkeep = 1\ncompression = \"none\"",
+            cfg_dir.display()
+        ),
+    );
+    let run_cfg = |extra: &[&str]| {
+        let mut args = vec![
+            "run",
+            cfg.to_str().unwrap(),
+            "--name",
+            &cell,
+            "--duration",
+            "0.2",
+        ];
+        args.extend_from_slice(extra);
+        let o = hotcell(&args).output().unwrap();
+        let text = output::text(&o);
+        assert!(o.status.success(), "{text}");
+        let line = text
+            .lines()
+            .find(|l| l.contains("hotcell run: recording to "))
+            .unwrap_or_else(|| panic!("{text}"))
+            .to_owned();
+        let name = PathBuf::from(
+            line.trim_start_matches("hotcell run: recording to ")
+                .split(" (")
+                .next()
+                .unwrap(),
+        );
+        assert_eq!(name.parent(), Some(cfg_dir.as_path()), "{line}");
+        (line, name.file_name().unwrap().to_str().unwrap().to_owned())
+    };
+    let (line, first) = run_cfg(&[]);
+    assert!(line.contains("(none chunks)"), "{line}");
+    assert_eq!(files_in(&cfg_dir), std::slice::from_ref(&first));
+    let (_, second) = run_cfg(&[]);
+    assert_ne!(first, second);
+    assert_eq!(
+        files_in(&cfg_dir),
+        std::slice::from_ref(&second),
+        "keep = 1"
+    );
+    // The command line overrides the section key by key.
+    let (line, third) = run_cfg(&["--record-keep", "2", "--record-compression", "zstd"]);
+    assert!(line.contains("(zstd chunks)"), "{line}");
+    let mut kept = vec![second, third];
+    kept.sort();
+    assert_eq!(files_in(&cfg_dir), kept, "--record-keep 2");
+    let text = output::text(
+        &hotcell(&[
+            "run",
+            cfg.to_str().unwrap(),
+            "--no-record",
+            "--name",
+            &cell,
+            "--duration",
+            "0.1",
+        ])
+        .output()
+        .unwrap(),
+    );
+    assert!(!text.contains("recording to"), "{text}");
+    assert_eq!(files_in(&cfg_dir).len(), 2);
+    // A garbage value: exit 2, before anything runs, naming the key.
+    let bad = with_recording("recording-bad", "directory = \"x\"\ncompression = \"lz4\"");
+    let o = hotcell(&["run", bad.to_str().unwrap(), "--duration", "0.1"])
+        .output()
+        .unwrap();
+    let text = output::text(&o);
+    assert_eq!(o.status.code(), Some(2), "{text}");
+    assert!(
+        text.contains("unknown compression `lz4` for [recording], expected one of: none, zstd"),
+        "{text}"
+    );
+    for f in [&cfg, &bad] {
+        let _ = std::fs::remove_file(f);
+    }
+    let _ = std::fs::remove_dir_all(&cfg_dir);
 }
 
 /// `hotcell control CONFIG teleauto-cut --record T.mcap`, SIGTERM'd in

@@ -447,7 +447,26 @@ fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
             .unwrap();
         assert_eq!(SafeReason::from_code(safe.reason), Some(reason));
         let cycles = (safe_at - injected_at) / period_ns;
-        assert!(cycles <= 2, "safe {cycles} cycles after the injection");
+        // The daemon's cycles around the injection (the cobot's wheel
+        // states are published every cycle): on failure, whether the loop
+        // fell behind the cell clock or the trip came cycles late.
+        let wheels = rec
+            .topic::<WheelStatesMsg>(&ipc::service_name(&cell, "cobot", "wheel_states").unwrap())
+            .unwrap();
+        let around: Vec<(u64, u64)> = wheels
+            .iter()
+            .filter(|(t, _)| *t + 3 * period_ns >= injected_at && *t <= safe_at + period_ns)
+            .map(|(t, m)| (m.cycle, *t / period_ns))
+            .collect();
+        assert!(
+            cycles <= 2,
+            "`{device}`: safe {cycles} periods of the cell clock after the injection (safe \
+             at cycle {}, injected in period {}; (cycle, period) of the wheel states around: \
+             {around:?}): {}",
+            safe.since_cycle,
+            injected_at / period_ns,
+            safe.text()
+        );
         // The arm's drives are quick-stopped: joint 1 comes to rest.
         let joints = rec
             .topic::<JointStatesMsg>(&ipc::service_name(&cell, "arm", "joint_states").unwrap())
@@ -462,6 +481,53 @@ fn injected_faults_end_in_the_safe_state_within_two_cycles_of_the_recording() {
             safe.text()
         );
     }
+}
+
+/// A second daemon on a cell name that a daemon serves is refused (its
+/// state publishers are: each state service has one writer), exit 1 with
+/// the reason, and the first daemon runs on undisturbed.
+#[test]
+fn a_second_daemon_on_the_same_cell_name_is_refused_and_the_first_runs_on() {
+    let _serial = serial();
+    let cell = format!("sim-cell-second-{}", std::process::id());
+    let path = target_dir().join("second-daemon.mcap");
+    let (daemon, mut out) = start_daemon(&cell, &["--record", path.to_str().unwrap()]);
+    let daemon = Reap(vec![daemon]);
+    let ipc = Ipc::new(false).unwrap();
+    let safety = ipc
+        .subscriber::<SafetyStateMsg>(&ipc::service_name(&cell, "daemon", "safety").unwrap())
+        .unwrap();
+    let before = wait_for("the first daemon's safety state", || {
+        safety.latest().unwrap()
+    });
+    let second = Command::new(env!("CARGO_BIN_EXE_hotcell"))
+        .args([
+            "run",
+            "config/sim-cell.toml",
+            "--name",
+            &cell,
+            "--no-record",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert_eq!(second.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("already has its one publisher: another daemon serves this cell"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    // The first daemon's cycles go on.
+    let after = wait_for("the first daemon to run on", || {
+        safety
+            .latest()
+            .unwrap()
+            .filter(|m| m.cycle > before.cycle + 100)
+    });
+    assert_eq!(after.state, before.state);
+    let recorded = stop_daemon(daemon, &mut out);
+    assert!(recorded.contains("(0 dropped)"), "{recorded}");
 }
 
 /// The iceoryx2 crate's version, from Cargo.lock (the Python package must

@@ -20,13 +20,10 @@
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
 use core::time::Duration;
-use std::io::BufReader;
-use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Instant;
 
 use hotcell_can::canopen::NodeId;
 use hotcell_hal::Bounds;
@@ -43,19 +40,20 @@ use hotcell_runtime::supervisor::SafeReason;
 use hotcell_sim::SimProjector;
 use hotcell_sim::emulate::cia401::{Cia401Emulator, Cia401EmulatorConfig};
 
+#[path = "support/daemon.rs"]
+mod daemon;
 #[path = "support/emulator.rs"]
 mod emulator;
 #[path = "support/real_cell.rs"]
 mod real_cell;
+
+use daemon::{start_daemon, status, stop_daemon, wait_for};
 
 use emulator::Emulator;
 use real_cell::CanRig;
 
 /// The loop period (the config's `physics_step`), s.
 const PERIOD: f64 = 0.001;
-/// Liveness bound for each phase (not a timing assertion).
-const PHASE: Duration = Duration::from_secs(30);
-/// The projector's I/O node.
 const IO_NODE: u8 = 20;
 /// The I/O node's heartbeat (consumer timeout), s.
 const IO_HEARTBEAT: f64 = 0.2;
@@ -168,16 +166,6 @@ impl Rig {
     }
 }
 
-/// A child process (the daemon), killed on drop.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// The cell `mixed-run-WHAT-PID`: its name and its config (the header,
 /// then `devices`) in `cell.toml` of the temp dir `what`.
 fn cell_config(what: &str, devices: &str) -> (String, PathBuf) {
@@ -185,77 +173,6 @@ fn cell_config(what: &str, devices: &str) -> (String, PathBuf) {
     let config = real_cell::temp_dir("run-mixed", what).join("cell.toml");
     std::fs::write(&config, format!("{}{devices}", header(&cell))).unwrap();
     (cell, config)
-}
-
-fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
-    }
-}
-
-/// `hotcell run CONFIG --name CELL EXTRA…` (its stderr to `stderr`),
-/// once it is waiting for a controller.
-fn start_daemon(
-    config: &Path,
-    cell: &str,
-    stderr: &Path,
-    extra: &[&str],
-) -> (Reaped, BufReader<ChildStdout>) {
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-        .args([
-            "run",
-            config.to_str().unwrap(),
-            "--name",
-            cell,
-            "--duration",
-            "120",
-            "--heartbeat-deadline",
-            "50",
-        ])
-        .args(extra)
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(stderr).unwrap())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(daemon.stdout.take().unwrap());
-    let daemon = Reaped(daemon);
-    let first = read_line_containing(&mut out, "hotcell run: cell ");
-    assert!(first.contains("real backends, 1 CAN buses"), "{first}");
-    read_line_containing(&mut out, "waiting for a controller");
-    (daemon, out)
-}
-
-/// SIGTERM: exit 0 in the safe state; nothing panicked. Returns stderr.
-fn stop_daemon(mut daemon: Reaped, out: &mut impl std::io::BufRead, stderr: &Path) -> String {
-    let st = Command::new("kill")
-        .args(["-TERM", &daemon.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
-    let status = daemon.0.wait().unwrap();
-    let errors = std::fs::read_to_string(stderr).unwrap();
-    assert!(status.success(), "daemon exit {status}: {errors}");
-    let last = read_line_containing(out, "stopped at cycle");
-    assert!(last.contains("in the safe state"), "{last}");
-    assert!(!errors.contains("panicked"), "{errors}");
-    errors
 }
 
 /// The controller's heartbeat: every millisecond, arming the cell once
@@ -287,16 +204,6 @@ fn spawn_heartbeat(cell: &str, id: u64, stop: &Arc<AtomicBool>) -> JoinHandle<()
             std::thread::sleep(Duration::from_millis(1));
         }
     })
-}
-
-fn status(cell: &str) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-        .args(["status", "--name", cell])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(o.status.success(), "{out}");
-    out
 }
 
 /// Arms the cell with a heartbeat thread, following the safety state

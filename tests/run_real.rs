@@ -13,12 +13,11 @@
 
 use core::time::Duration;
 use std::io::{BufRead as _, BufReader};
-use std::path::{Path, PathBuf};
-use std::process::{Child, ChildStdout, Command, Stdio};
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::thread::JoinHandle;
-use std::time::Instant;
 
 use hotcell_runtime::ipc::{
     self, ARM_MODE_VELOCITY, ArmCommandMsg, ForceSampleMsg, HeartbeatMsg, Ipc, JointStatesMsg,
@@ -26,8 +25,12 @@ use hotcell_runtime::ipc::{
 };
 use hotcell_runtime::supervisor::SafeReason;
 
+#[path = "support/daemon.rs"]
+mod daemon;
 #[path = "support/real_cell.rs"]
 mod real_cell;
+
+use daemon::{Reaped, start_daemon, status, stop_daemon, wait_for};
 
 use real_cell::{CanRig, HEARTBEAT};
 
@@ -35,9 +38,6 @@ use real_cell::{CanRig, HEARTBEAT};
 const PERIOD: f64 = 0.001;
 /// Joint 1's commanded velocity, rad/s.
 const JOG: f64 = 0.3;
-/// Liveness bound for each phase (not a timing assertion: the checks are
-/// on cycle counts and states).
-const PHASE: Duration = Duration::from_secs(30);
 /// The Net F/T's read timeout and the monitor's maximum sample age, s.
 const NETFT_TIMEOUT: f64 = 0.2;
 const NETFT_MAX_AGE: f64 = 0.05;
@@ -97,16 +97,6 @@ impl ArmRig {
     }
 }
 
-/// A child process (an emulator, the daemon), killed on drop.
-struct Reaped(Child);
-
-impl Drop for Reaped {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
 /// `hotcell emulate netft` on a loopback port: the child and its address.
 fn spawn_netft() -> (Reaped, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_hotcell"))
@@ -134,71 +124,6 @@ fn cell_config(what: &str, devices: &str) -> (String, PathBuf) {
     let config = real_cell::temp_dir("run-real", what).join("cell.toml");
     std::fs::write(&config, format!("{}{devices}", header(&cell))).unwrap();
     (cell, config)
-}
-
-fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
-    }
-}
-
-/// `hotcell run CONFIG --name CELL` (its stderr to `stderr`), once it is
-/// waiting for a controller.
-fn start_daemon(config: &Path, cell: &str, stderr: &Path) -> (Reaped, BufReader<ChildStdout>) {
-    let mut daemon = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-        .args([
-            "run",
-            config.to_str().unwrap(),
-            "--name",
-            cell,
-            "--duration",
-            "120",
-            "--heartbeat-deadline",
-            "50",
-        ])
-        .stdout(Stdio::piped())
-        .stderr(std::fs::File::create(stderr).unwrap())
-        .spawn()
-        .unwrap();
-    let mut out = BufReader::new(daemon.stdout.take().unwrap());
-    let daemon = Reaped(daemon);
-    let first = read_line_containing(&mut out, "hotcell run: cell ");
-    assert!(first.contains("real backends, 1 CAN buses"), "{first}");
-    read_line_containing(&mut out, "waiting for a controller");
-    (daemon, out)
-}
-
-/// SIGTERM: exit 0 in the safe state; nothing panicked. Returns stderr.
-fn stop_daemon(mut daemon: Reaped, out: &mut impl std::io::BufRead, stderr: &Path) -> String {
-    let st = Command::new("kill")
-        .args(["-TERM", &daemon.0.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(st.success());
-    let status = daemon.0.wait().unwrap();
-    let errors = std::fs::read_to_string(stderr).unwrap();
-    assert!(status.success(), "daemon exit {status}: {errors}");
-    let last = read_line_containing(out, "stopped at cycle");
-    assert!(last.contains("in the safe state"), "{last}");
-    assert!(!errors.contains("panicked"), "{errors}");
-    errors
 }
 
 /// The controller: heartbeats every millisecond, arms the cell once (by
@@ -238,16 +163,6 @@ fn spawn_controller(cell: &str, id: u64, stop: &Arc<AtomicBool>) -> JoinHandle<(
             std::thread::sleep(Duration::from_millis(1));
         }
     })
-}
-
-fn status(cell: &str) -> String {
-    let o = Command::new(env!("CARGO_BIN_EXE_hotcell"))
-        .args(["status", "--name", cell])
-        .output()
-        .unwrap();
-    let out = String::from_utf8_lossy(&o.stdout).into_owned();
-    assert!(o.status.success(), "{out}");
-    out
 }
 
 struct Client {
@@ -341,7 +256,7 @@ fn the_daemon_hosts_canopen_drives_and_a_netft_and_a_dead_sensor_trips_the_cell(
     let devices = canopen_arm(&rig.can.path, "[1, 2]") + &netft(&address);
     let (cell, config) = cell_config("netft", &devices);
     let stderr = config.with_file_name("stderr.txt");
-    let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
+    let (daemon, mut out) = start_daemon(&config, &cell, &stderr, &[]);
 
     let ipc = Ipc::new(false).unwrap();
     let c = Client::subscribe(&ipc, &cell);
@@ -405,7 +320,7 @@ fn a_drive_that_stops_heartbeating_trips_the_cell_naming_the_arm() {
     let rig = ArmRig::start();
     let (cell, config) = cell_config("mute", &canopen_arm(&rig.can.path, "[1, 2]"));
     let stderr = config.with_file_name("stderr.txt");
-    let (daemon, mut out) = start_daemon(&config, &cell, &stderr);
+    let (daemon, mut out) = start_daemon(&config, &cell, &stderr, &[]);
     let ipc = Ipc::new(false).unwrap();
     let c = Client::subscribe(&ipc, &cell);
     let stop = Arc::new(AtomicBool::new(false));

@@ -144,7 +144,10 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
 
     /// Waits until `deadline` for the reply to the job just submitted.
     /// A job owed from before (the driver was busy, and the last submit
-    /// refused) is not waited for: only a reply already there is taken.
+    /// refused) is not waited for: only a reply already there is taken
+    /// (as [`Self::try_take`]), so that a late reply — a device's error
+    /// above all — reaches the loop in the cycle it arrives rather than
+    /// being dropped, hiding the fault for a cycle.
     pub fn wait(&mut self, deadline: Instant) -> Poll<R> {
         let fresh = core::mem::take(&mut self.fresh);
         if self.dead.is_some() {
@@ -154,14 +157,7 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
             return Poll::Idle;
         };
         if !fresh {
-            self.check();
-            return if self.dead.is_some() {
-                Poll::Dead
-            } else if self.owed.is_some() {
-                Poll::Pending
-            } else {
-                Poll::Idle
-            };
+            return self.try_take();
         }
         loop {
             let left = deadline.saturating_duration_since(Instant::now());
@@ -373,10 +369,15 @@ mod tests {
         assert_eq!(t.late_since(), Some(7));
         assert!(!t.submit(8, |()| 2), "busy");
         assert_eq!(t.late_since(), Some(7));
+        let waited = Instant::now();
         assert_eq!(
             t.wait(soon()),
             Poll::Pending,
             "an old job is not waited for"
+        );
+        assert!(
+            waited.elapsed() < Duration::from_secs(5),
+            "it was waited for"
         );
         assert!(!t.wait_owed(Instant::now()), "still owed");
         let start = Instant::now();
@@ -390,6 +391,40 @@ mod tests {
         assert!(t.wait_owed(soon()), "nothing owed");
         assert!(t.submit(9, |()| 3));
         assert_eq!(t.wait(soon()), Poll::Ready(3));
+    }
+
+    #[test]
+    fn a_late_reply_is_taken_by_the_next_wait_not_dropped() {
+        // A read that answers after the loop's deadline (its driver not
+        // scheduled in time) with the device's error: the loop's next wait,
+        // its submit refused meanwhile, takes that error.
+        let release = Arc::new(AtomicBool::new(false));
+        let r = Arc::clone(&release);
+        let mut t = DriverTask::<(), Result<u8, String>>::spawn("ft", ()).unwrap();
+        assert!(t.submit(1, move |()| {
+            while !r.load(Ordering::SeqCst) {
+                std::thread::park_timeout(Duration::from_millis(1));
+            }
+            Err("timed out".to_owned())
+        }));
+        assert_eq!(t.wait(Instant::now()), Poll::Pending, "cycle 1: late");
+        assert!(!t.submit(2, |()| Ok(2)), "cycle 2: still busy");
+        assert_eq!(t.wait(Instant::now()), Poll::Pending, "not answered yet");
+        release.store(true, Ordering::SeqCst);
+        let start = Instant::now();
+        let got = loop {
+            match t.wait(Instant::now()) {
+                Poll::Pending => {
+                    assert!(start.elapsed() < Duration::from_secs(10), "never answered");
+                    std::thread::yield_now();
+                }
+                other => break other,
+            }
+        };
+        assert_eq!(got, Poll::Ready(Err("timed out".to_owned())));
+        assert_eq!(t.late_since(), None, "free again");
+        assert!(t.submit(4, |()| Ok(4)));
+        assert_eq!(t.wait(soon()), Poll::Ready(Ok(4)));
     }
 
     #[test]

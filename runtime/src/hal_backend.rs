@@ -9,7 +9,8 @@
 //!   The tare is the device's own, as in process: [`ForceSensorBias::tare`]
 //!   asks the daemon (`<sensor>/tare`), which tares the sensor in that
 //!   cycle and republishes the cycle's sample tared; the call returns when
-//!   that sample is here (the simulated sensor tares noiselessly, so an
+//!   that sample, acknowledging this client's controller id and tare
+//!   sequence, is here (the simulated sensor tares noiselessly, so an
 //!   out-of-process controller reads what the same one reads in process).
 //! - [`cobot`] gives six [`IpcWheel`]s ([`SteeredWheel`]) and an
 //!   [`IpcCylinder`] ([`PowerCylinder`]) over `cobot/wheel_states` and
@@ -318,7 +319,7 @@ impl IpcForceSensor {
         range: Wrench,
         stale_after: Duration,
     ) -> Result<Self, IpcError> {
-        let sub = ipc.subscriber(&ipc::service_name(cell, sensor, "wrench")?)?;
+        let sub = ipc.newest(&ipc::service_name(cell, sensor, "wrench")?)?;
         let tare_pub = ipc.publisher(&ipc::service_name(cell, sensor, "tare")?)?;
         Ok(Self {
             newest: Newest::new(sub, stale_after),
@@ -352,31 +353,36 @@ impl ForceSensor for IpcForceSensor {
 
 impl ForceSensorBias for IpcForceSensor {
     /// Asks the daemon to tare the sensor and waits (polling every 20 µs,
-    /// up to `stale_after`) for the tared sample: every read after this
-    /// returns the daemon's tared samples.
+    /// up to `stale_after`) for the tared sample, the one acknowledging
+    /// this request (`tare_controller_id` and `tare_sequence` both this
+    /// client's, as a pan/tilt command's): every read after this returns
+    /// the daemon's tared samples. A tare the device failed is
+    /// [`IpcDeviceError::Failed`].
     fn tare(&mut self) -> Result<(), IpcDeviceError> {
-        let before = self.newest.get()?.tares;
+        // A sensor that never published has nothing to tare.
+        self.newest.get()?;
         self.tare_sequence += 1;
+        let (id, seq) = (self.controller_id, self.tare_sequence);
         // A daemon that subscribed after this client opened is reached too.
         let _ = self.tare_pub.update_connections();
-        self.tare_pub
-            .publish(ForceTareMsg::new(self.controller_id, self.tare_sequence))?;
-        let started = Instant::now();
-        loop {
-            if let Some(m) = self.newest.sub.latest()? {
-                self.newest.last = Some((m, Instant::now()));
-                if m.tares != before {
-                    return Ok(());
-                }
+        self.tare_pub.publish(ForceTareMsg::new(id, seq))?;
+        let limit = self.newest.stale_after;
+        let m = await_reply(&mut self.newest, limit, |m| {
+            m.tare_controller_id == id && m.tare_sequence == seq
+        })
+        .map_err(|e| match e {
+            IpcDeviceError::NoReply { service, waited } => {
+                IpcDeviceError::TareTimeout { service, waited }
             }
-            let waited = started.elapsed();
-            if waited > self.newest.stale_after {
-                return Err(IpcDeviceError::TareTimeout {
-                    service: self.newest.service().to_owned(),
-                    waited,
-                });
-            }
-            std::thread::sleep(Duration::from_micros(20));
+            e => e,
+        })?;
+        if m.tare_error == COMMAND_APPLIED {
+            Ok(())
+        } else {
+            Err(IpcDeviceError::Failed {
+                service: self.tare_pub.name().to_owned(),
+                sequence: seq,
+            })
         }
     }
 }
@@ -457,7 +463,7 @@ pub fn cobot(
     cylinder_limits: CylinderLimits,
     stale_after: Duration,
 ) -> Result<IpcCobot, IpcError> {
-    let sub = ipc.subscriber(&ipc::service_name(cell, "cobot", "wheel_states")?)?;
+    let sub = ipc.newest(&ipc::service_name(cell, "cobot", "wheel_states")?)?;
     let command_pub = ipc.publisher(&ipc::service_name(cell, "cobot", "command")?)?;
     let mut pending = CobotCommandMsg {
         version: <CobotCommandMsg as ipc::Message>::VERSION,
@@ -615,7 +621,7 @@ impl IpcPanTilt {
         limits: PanTiltLimits,
         stale_after: Duration,
     ) -> Result<Self, IpcError> {
-        let sub = ipc.subscriber(&ipc::service_name(cell, unit, "state")?)?;
+        let sub = ipc.newest(&ipc::service_name(cell, unit, "state")?)?;
         let command_pub = ipc.publisher(&ipc::service_name(cell, unit, "command")?)?;
         Ok(Self {
             newest: Newest::new(sub, stale_after),
@@ -719,7 +725,7 @@ impl IpcProjector {
         pattern: BeamPattern,
         stale_after: Duration,
     ) -> Result<Self, IpcError> {
-        let sub = ipc.subscriber(&ipc::service_name(cell, projector, "state")?)?;
+        let sub = ipc.newest(&ipc::service_name(cell, projector, "state")?)?;
         let command_pub = ipc.publisher(&ipc::service_name(cell, projector, "command")?)?;
         Ok(Self {
             newest: Newest::new(sub, stale_after),
@@ -911,37 +917,52 @@ mod tests {
     #[test]
     fn newest_drains_to_the_newest_and_ages_from_its_arrival() {
         let ipc = Ipc::new(false).unwrap();
-        let name = ipc::service_name(&cell(), "newest", "states").unwrap();
-        let publisher = ipc.publisher::<WheelStatesMsg>(&name).unwrap();
-        let mut newest = Newest::new(
-            ipc.subscriber::<WheelStatesMsg>(&name).unwrap(),
-            Duration::ZERO,
-        );
-        let e = newest.get_ref().unwrap_err();
-        assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
-        for cycle in 1..=3 {
-            publisher.publish(WheelStatesMsg::empty(cycle)).unwrap();
+        // Over a newest-only subscriber (one receive: the HAL devices')
+        // and over a buffering one (a drain), alike.
+        for newest_only in [true, false] {
+            let name =
+                ipc::service_name(&cell(), "newest", &format!("states-{newest_only}")).unwrap();
+            let publisher = ipc.publisher::<WheelStatesMsg>(&name).unwrap();
+            let sub = if newest_only {
+                ipc.newest::<WheelStatesMsg>(&name).unwrap()
+            } else {
+                ipc.subscriber::<WheelStatesMsg>(&name).unwrap()
+            };
+            let mut newest = Newest::new(sub, Duration::ZERO);
+            let e = newest.get_ref().unwrap_err();
+            assert_eq!(e.kind(), ErrorKind::Timeout, "{e}");
+            for cycle in 1..=3 {
+                publisher.publish(WheelStatesMsg::empty(cycle)).unwrap();
+            }
+            // Arrived in this call: zero old, fresh even with a zero limit.
+            assert_eq!(newest.get_ref().unwrap().cycle, 3);
+            std::thread::sleep(Duration::from_millis(1));
+            let e = newest.get().unwrap_err();
+            assert_eq!(e.kind(), ErrorKind::Stale, "{e}");
+            publisher.publish(WheelStatesMsg::empty(4)).unwrap();
+            assert_eq!(newest.get().unwrap().cycle, 4);
+            // More than a buffer's worth: still the newest.
+            for cycle in 5..=5 + ipc::SUBSCRIBER_BUFFER as u64 {
+                publisher.publish(WheelStatesMsg::empty(cycle)).unwrap();
+            }
+            assert_eq!(
+                newest.get().unwrap().cycle,
+                5 + ipc::SUBSCRIBER_BUFFER as u64
+            );
         }
-        // Arrived in this call: zero old, fresh even with a zero limit.
-        assert_eq!(newest.get_ref().unwrap().cycle, 3);
-        std::thread::sleep(Duration::from_millis(1));
-        let e = newest.get().unwrap_err();
-        assert_eq!(e.kind(), ErrorKind::Stale, "{e}");
-        publisher.publish(WheelStatesMsg::empty(4)).unwrap();
-        assert_eq!(newest.get().unwrap().cycle, 4);
     }
 
     #[test]
     fn force_sensor_reads_the_newest_sample_tares_through_the_daemon_and_goes_stale() {
         let ipc = Ipc::new(false).unwrap();
         let cell = cell();
-        let publisher = ipc
-            .publisher::<ForceSampleMsg>(&ipc::service_name(&cell, "ft", "wrench").unwrap())
-            .unwrap();
-        // The daemon's side: takes the tare request, republishes the
-        // cycle's sample tared (count 1).
+        // The daemon's side (the wrench's one writer): publishes the
+        // samples handed to it (`publish` returns once it has), takes the
+        // tare request and republishes the cycle's sample tared (its ack).
         let daemon_cell = cell.clone();
         let (ready_tx, ready) = std::sync::mpsc::channel();
+        let (sample_tx, sample_rx) = std::sync::mpsc::channel::<ForceSampleMsg>();
+        let (sent_tx, sent_rx) = std::sync::mpsc::channel();
         let daemon = std::thread::spawn(move || {
             let ipc = Ipc::new(false).unwrap();
             let requests = ipc
@@ -954,8 +975,19 @@ mod tests {
                 .unwrap();
             ready_tx.send(()).unwrap();
             let started = Instant::now();
+            let mut request = None;
             loop {
-                if let Some(r) = requests.latest().unwrap() {
+                match sample_rx.try_recv() {
+                    Ok(m) => {
+                        samples.publish(m).unwrap();
+                        sent_tx.send(()).unwrap();
+                    }
+                    Err(std::sync::mpsc::TryRecvError::Disconnected) => return request,
+                    Err(std::sync::mpsc::TryRecvError::Empty) => {}
+                }
+                if request.is_none()
+                    && let Some(r) = requests.latest().unwrap()
+                {
                     let tared = WrenchSample {
                         stamp: Timestamp::from_nanos(1_000),
                         sequence: 1,
@@ -963,17 +995,21 @@ mod tests {
                         saturated: false,
                     };
                     samples
-                        .publish(ForceSampleMsg::new(1, &tared).with_tares(1))
+                        .publish(
+                            ForceSampleMsg::new(1, &tared)
+                                .with_tare((r.controller_id, r.sequence), COMMAND_APPLIED),
+                        )
                         .unwrap();
-                    return r;
+                    request = Some(r);
                 }
-                assert!(
-                    started.elapsed() < Duration::from_secs(10),
-                    "no tare request"
-                );
+                assert!(started.elapsed() < Duration::from_secs(20), "stuck");
                 std::thread::sleep(Duration::from_micros(100));
             }
         });
+        let publish = |m: ForceSampleMsg| {
+            sample_tx.send(m).unwrap();
+            sent_rx.recv().unwrap();
+        };
         ready.recv().unwrap();
         let stale = Duration::from_millis(300);
         let mut s = IpcForceSensor::open(&ipc, &cell, "ft", 5, Wrench::default(), stale).unwrap();
@@ -991,7 +1027,7 @@ mod tests {
         // not answer in time is retried, with a fresh sample to tare.
         let started = Instant::now();
         loop {
-            publisher.publish(ForceSampleMsg::new(1, &w)).unwrap();
+            publish(ForceSampleMsg::new(1, &w));
             match s.tare() {
                 Ok(()) => break,
                 Err(e) => {
@@ -1000,20 +1036,17 @@ mod tests {
                 }
             }
         }
-        let request = daemon.join().unwrap();
-        assert_eq!(request.controller_id, 5);
         let r = s.read().unwrap();
         assert_eq!(r.wrench.force.x, 0.0, "the daemon's tared sample");
         w.sequence = 2;
         w.wrench = Wrench::from_vector6(&Vector6::new(1.5, 2.0, 3.0, 0.1, 0.2, 0.3));
-        publisher
-            .publish(ForceSampleMsg::new(2, &w).with_tares(1))
-            .unwrap();
+        publish(ForceSampleMsg::new(2, &w));
         w.sequence = 3;
         w.wrench = Wrench::from_vector6(&Vector6::new(0.5, 0.25, 3.0, 0.1, 0.2, 0.3));
-        publisher
-            .publish(ForceSampleMsg::new(3, &w).with_tares(1))
-            .unwrap();
+        publish(ForceSampleMsg::new(3, &w));
+        drop(sample_tx);
+        let request = daemon.join().unwrap().unwrap();
+        assert_eq!(request.controller_id, 5);
         let r = s.read().unwrap();
         assert_eq!(r.sequence, 3, "drained to the newest");
         assert_eq!(r.wrench.force.x, 0.5, "published as the daemon tared it");
@@ -1309,5 +1342,84 @@ mod tests {
             seen,
             vec![(1, new, 1), (2, new, 1), (1, new, 2), (2, new, 2)]
         );
+    }
+
+    #[test]
+    fn a_tare_acknowledgement_of_another_controller_is_not_taken() {
+        // As the pan/tilt and projector commands': a restarted controller
+        // (a new id, its tare sequence from 1 again) finds its
+        // predecessor's acknowledgement of the same sequence in the
+        // samples: it waits for its own.
+        let ipc = Ipc::new(false).unwrap();
+        let cell = format!("{}-stale-tare", cell());
+        let (old, new) = (8, 9);
+        let (ready_tx, ready) = std::sync::mpsc::channel();
+        let daemon_cell = cell.clone();
+        let daemon = std::thread::spawn(move || {
+            let ipc = Ipc::new(false).unwrap();
+            let svc = |d: &str, s: &str| ipc::service_name(&daemon_cell, d, s).unwrap();
+            let requests = ipc.subscriber::<ForceTareMsg>(&svc("ft", "tare")).unwrap();
+            let samples = ipc
+                .publisher::<ForceSampleMsg>(&svc("ft", "wrench"))
+                .unwrap();
+            let mut w = WrenchSample {
+                stamp: Timestamp::from_nanos(1_000),
+                sequence: 1,
+                wrench: Wrench::from_vector6(&Vector6::new(1.0, 2.0, 3.0, 0.1, 0.2, 0.3)),
+                saturated: false,
+            };
+            samples.publish(ForceSampleMsg::new(1, &w)).unwrap();
+            ready_tx.send(()).unwrap();
+            let started = Instant::now();
+            let mut seen = Vec::new();
+            while seen.len() < 2 {
+                assert!(started.elapsed() < Duration::from_secs(10), "{seen:?}");
+                let _ = samples.update_connections();
+                if let Some(r) = requests.next().unwrap() {
+                    // Each tare is answered twice, in this order: first the
+                    // old controller's acknowledgement of the same sequence
+                    // (applied), then the new one's (the first failed, the
+                    // second applied).
+                    let own = if seen.is_empty() {
+                        ipc::COMMAND_FAILED
+                    } else {
+                        COMMAND_APPLIED
+                    };
+                    for (who, error) in [(old, COMMAND_APPLIED), (r.controller_id, own)] {
+                        w.sequence += 1;
+                        samples
+                            .publish(
+                                ForceSampleMsg::new(w.sequence, &w)
+                                    .with_tare((who, r.sequence), error),
+                            )
+                            .unwrap();
+                        // The client (polling every 20 µs) sees the old
+                        // acknowledgement before its own.
+                        std::thread::sleep(Duration::from_millis(20));
+                    }
+                    seen.push((r.controller_id, r.sequence));
+                }
+                std::thread::sleep(Duration::from_micros(100));
+            }
+            seen
+        });
+        ready.recv().unwrap();
+        let stale = Duration::from_secs(5);
+        let mut s = IpcForceSensor::open(&ipc, &cell, "ft", new, Wrench::default(), stale).unwrap();
+        let started = Instant::now();
+        while s.read().is_err() {
+            assert!(started.elapsed() < stale, "no sample");
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        // Taking the old controller's "applied" would make this succeed.
+        let e = s.tare().unwrap_err();
+        assert!(
+            matches!(e, IpcDeviceError::Failed { sequence: 1, .. }),
+            "{e}"
+        );
+        // Its own acknowledgement of the next tare is taken.
+        s.tare().unwrap();
+        assert_eq!(s.read().unwrap().sequence, 5, "the acknowledging sample");
+        assert_eq!(daemon.join().unwrap(), vec![(new, 1), (new, 2)]);
     }
 }

@@ -8,8 +8,10 @@
 //! refuses a message whose version or size differs from its own
 //! ([`Message::check`]), so a layout change is caught, not misread. The
 //! layouts, service names and service settings are documented in
-//! `runtime/README.md`; every service is opened with the same settings
-//! ([`open_service`]), which a Python subscriber must request too.
+//! `runtime/README.md`. A service's settings ([`open_service`]) follow
+//! who writes it ([`Flow`]): a daemon's state stream has one writer and
+//! history 1, a request to the daemon any number of writers and history 0;
+//! a Python subscriber must request the same settings.
 
 use core::fmt::Debug;
 
@@ -36,16 +38,64 @@ pub const SAFETY_TEXT_LEN: usize = 160;
 /// Bytes of the `error` of a [`SafetyStateMsg`].
 pub const SAFETY_ERROR_LEN: usize = 192;
 
-/// Service setting: publishers per service.
-pub const MAX_PUBLISHERS: usize = 4;
+/// Service setting: publishers of a [`Flow::State`] service (the daemon
+/// alone).
+pub const STATE_MAX_PUBLISHERS: usize = 1;
+/// Service setting: publishers of a [`Flow::Request`] service.
+pub const REQUEST_MAX_PUBLISHERS: usize = 4;
 /// Service setting: subscribers per service.
-pub const MAX_SUBSCRIBERS: usize = 16;
+pub const MAX_SUBSCRIBERS: usize = 8;
 /// Service setting: nodes per service.
 pub const MAX_NODES: usize = 32;
-/// Service setting: samples a subscriber buffers (oldest dropped first).
+/// Service setting: samples a subscriber buffers at most (oldest dropped
+/// first); a [`Sub`] buffers this many, a [`Ipc::newest`] reader
+/// [`NEWEST_BUFFER`].
 pub const SUBSCRIBER_BUFFER: usize = 8;
-/// Service setting: samples delivered to a late-joining subscriber.
-pub const HISTORY: usize = 1;
+/// Samples a newest-only reader ([`Ipc::newest`]) buffers.
+pub const NEWEST_BUFFER: usize = 1;
+/// Service setting: samples of a [`Flow::State`] service delivered to a
+/// late-joining subscriber.
+pub const STATE_HISTORY: usize = 1;
+/// Service setting: samples of a [`Flow::Request`] service delivered to a
+/// late-joining subscriber.
+pub const REQUEST_HISTORY: usize = 0;
+
+/// Who writes a service, which decides two of its settings
+/// ([`Flow::max_publishers`], [`Flow::history`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Flow {
+    /// A stream the daemon publishes (states, samples, statistics, the
+    /// safety state): one writer, so the newest message is the one sample
+    /// a one-deep subscriber holds ([`Ipc::newest`]); history 1, so a
+    /// subscriber that joins late still gets the newest. A second daemon
+    /// on the same cell name cannot publish (its publisher is refused).
+    State,
+    /// A request to the daemon (commands, heartbeats, tares, grabs, cycle
+    /// completions, E-stops, test controls): any client may write; history
+    /// 0, so a daemon that starts (or restarts) never acts on a request
+    /// sent before it was there.
+    Request,
+}
+
+impl Flow {
+    /// The service's max publishers.
+    #[must_use]
+    pub const fn max_publishers(self) -> usize {
+        match self {
+            Self::State => STATE_MAX_PUBLISHERS,
+            Self::Request => REQUEST_MAX_PUBLISHERS,
+        }
+    }
+
+    /// The service's history size.
+    #[must_use]
+    pub const fn history(self) -> usize {
+        match self {
+            Self::State => STATE_HISTORY,
+            Self::Request => REQUEST_HISTORY,
+        }
+    }
+}
 
 /// An IPC failure.
 #[derive(Debug, thiserror::Error)]
@@ -83,6 +133,15 @@ pub enum IpcError {
         /// Why.
         #[source]
         source: PublisherCreateError,
+    },
+    /// A state service already has its one writer ([`Flow::State`]):
+    /// another daemon serves this cell name.
+    #[error(
+        "`{name}` already has its one publisher: another daemon serves this cell (stop it, or give this one another `--name`)"
+    )]
+    SecondWriter {
+        /// The service.
+        name: String,
     },
     /// A subscriber could not be created.
     #[error("creating a subscriber on `{name}`")]
@@ -155,6 +214,7 @@ impl hotcell_hal::Error for IpcError {
             Self::Receive { .. } | Self::Send { .. } => ErrorKind::Disconnected,
             Self::Loan { .. } => ErrorKind::Busy,
             Self::TooLarge { .. } => ErrorKind::OutOfRange,
+            Self::SecondWriter { .. } => ErrorKind::Busy,
             _ => ErrorKind::Other,
         }
     }
@@ -184,6 +244,9 @@ pub trait Message: Debug + Copy + ZeroCopySend + bytemuck::Pod + 'static {
     /// The layout, one `offset name: type` line per field (the
     /// recording's schema text).
     const LAYOUT: &'static str;
+
+    /// Who writes its services.
+    const FLOW: Flow;
 
     /// The `version` field.
     fn version(&self) -> u32;
@@ -218,11 +281,12 @@ pub trait Message: Debug + Copy + ZeroCopySend + bytemuck::Pod + 'static {
 }
 
 macro_rules! message {
-    ($t:ty, $v:expr, $name:literal, $layout:literal) => {
+    ($flow:ident $t:ty, $v:expr, $name:literal, $layout:literal) => {
         impl Message for $t {
             const VERSION: u32 = $v;
             const TYPE_NAME: &'static str = $name;
             const LAYOUT: &'static str = $layout;
+            const FLOW: Flow = Flow::$flow;
             fn version(&self) -> u32 {
                 self.version
             }
@@ -242,9 +306,9 @@ fn header<T: Message>() -> (u32, u32) {
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::ForceSample")]
 pub struct ForceSampleMsg {
-    /// Layout version (1).
+    /// Layout version (2).
     pub version: u32,
-    /// `size_of::<ForceSampleMsg>()` (88).
+    /// `size_of::<ForceSampleMsg>()` (104).
     pub size: u32,
     /// The daemon cycle that published it.
     pub cycle: u64,
@@ -256,16 +320,23 @@ pub struct ForceSampleMsg {
     pub wrench: [f64; 6],
     /// 1 when a gauge saturated (the wrench is then a lower bound).
     pub saturated: u32,
-    /// Tares the daemon has applied to the sensor since it started
-    /// (`<sensor>/tare`): a sample with a count below the one a client
-    /// waits for was taken before its tare.
-    pub tares: u32,
+    /// [`COMMAND_APPLIED`] or [`COMMAND_FAILED`]: the outcome of the tare
+    /// `tare_sequence`.
+    pub tare_error: u32,
+    /// The sequence of the last tare request of the armed controller the
+    /// daemon did (0: none yet); the sample that acknowledges it is the
+    /// first taken after the tare.
+    pub tare_sequence: u64,
+    /// The controller that sent tare `tare_sequence` (0: none yet): a
+    /// client takes the sample as its acknowledgement only when both match
+    /// (as [`PanTiltStateMsg`]).
+    pub tare_controller_id: u64,
 }
 message!(
-    ForceSampleMsg,
-    1,
+    State ForceSampleMsg,
+    2,
     "hotcell::ForceSample",
-    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 wrench: [f64; 6]\n80 saturated: u32\n84 tares: u32\n"
+    "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 wrench: [f64; 6]\n80 saturated: u32\n84 tare_error: u32\n88 tare_sequence: u64\n96 tare_controller_id: u64\n"
 );
 
 impl ForceSampleMsg {
@@ -282,14 +353,18 @@ impl ForceSampleMsg {
             sequence: sample.sequence,
             wrench: [v[0], v[1], v[2], v[3], v[4], v[5]],
             saturated: u32::from(sample.saturated),
-            tares: 0,
+            tare_error: COMMAND_APPLIED,
+            tare_sequence: 0,
+            tare_controller_id: 0,
         }
     }
 
-    /// The message with the daemon's tare count.
+    /// The message acknowledging the tare `(controller_id, sequence)` =
+    /// `tare` with `tare_error` ([`COMMAND_APPLIED`], [`COMMAND_FAILED`]).
     #[must_use]
-    pub const fn with_tares(mut self, tares: u32) -> Self {
-        self.tares = tares;
+    pub const fn with_tare(mut self, tare: (u64, u64), tare_error: u32) -> Self {
+        (self.tare_controller_id, self.tare_sequence) = tare;
+        self.tare_error = tare_error;
         self
     }
 }
@@ -297,9 +372,12 @@ impl ForceSampleMsg {
 /// A controller's request to tare a force sensor (`<sensor>/tare`): the
 /// daemon tares the device itself (the simulated sensor noiselessly, as in
 /// process) in the cycle it receives the request, re-reads it and
-/// publishes the tared sample of that cycle with its tare count
-/// ([`ForceSampleMsg::tares`]) one higher. Honoured from the armed
-/// controller only.
+/// publishes the tared sample of that cycle acknowledging the request
+/// ([`ForceSampleMsg::tare_controller_id`] and
+/// [`ForceSampleMsg::tare_sequence`] = its `controller_id` and `sequence`,
+/// kept in every later sample; a tare the device failed is acknowledged
+/// with [`ForceSampleMsg::tare_error`] = [`COMMAND_FAILED`] by the next
+/// sample). Honoured from the armed controller only.
 #[repr(C)]
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
 #[type_name("hotcell::ForceTare")]
@@ -314,7 +392,7 @@ pub struct ForceTareMsg {
     pub sequence: u64,
 }
 message!(
-    ForceTareMsg,
+    Request ForceTareMsg,
     1,
     "hotcell::ForceTare",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n"
@@ -357,7 +435,7 @@ pub struct SimToolPoseMsg {
     pub rotation: [f64; 4],
 }
 message!(
-    SimToolPoseMsg,
+    State SimToolPoseMsg,
     1,
     "hotcell::SimToolPose",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 translation: [f64; 3]\n48 rotation: [f64; 4]\n"
@@ -403,7 +481,7 @@ pub struct ToolPoseMsg {
     pub rotation: [f64; 4],
 }
 message!(
-    ToolPoseMsg,
+    State ToolPoseMsg,
     1,
     "hotcell::ToolPose",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 translation: [f64; 3]\n48 rotation: [f64; 4]\n"
@@ -451,7 +529,7 @@ pub struct JointStatesMsg {
     pub effort: [f64; MAX_JOINTS],
 }
 message!(
-    JointStatesMsg,
+    State JointStatesMsg,
     1,
     "hotcell::JointStates",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 count: u32\n28 reserved: u32\n32 position: [f64; 8]\n96 velocity: [f64; 8]\n160 effort: [f64; 8]\n"
@@ -527,7 +605,7 @@ pub struct WheelStatesMsg {
     pub cylinder_velocity: f64,
 }
 message!(
-    WheelStatesMsg,
+    State WheelStatesMsg,
     1,
     "hotcell::WheelStates",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 count: u32\n28 reserved: u32\n32 angle: [f64; 6]\n80 rate: [f64; 6]\n128 cylinder_angle: f64\n136 cylinder_velocity: f64\n"
@@ -582,7 +660,7 @@ pub struct ArmCommandMsg {
     pub values: [f64; MAX_JOINTS],
 }
 message!(
-    ArmCommandMsg,
+    Request ArmCommandMsg,
     1,
     "hotcell::ArmCommand",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 mode: u32\n28 count: u32\n32 values: [f64; 8]\n"
@@ -637,7 +715,7 @@ pub struct CobotCommandMsg {
     pub cylinder_velocity: f64,
 }
 message!(
-    CobotCommandMsg,
+    Request CobotCommandMsg,
     1,
     "hotcell::CobotCommand",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 count: u32\n28 reserved: u32\n32 angle: [f64; 6]\n80 cylinder_velocity: f64\n"
@@ -662,7 +740,7 @@ pub struct HeartbeatMsg {
     pub reserved: u32,
 }
 message!(
-    HeartbeatMsg,
+    Request HeartbeatMsg,
     1,
     "hotcell::Heartbeat",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 arm_epoch: u32\n28 reserved: u32\n"
@@ -703,7 +781,7 @@ pub struct CycleDoneMsg {
     pub cycle: u64,
 }
 message!(
-    CycleDoneMsg,
+    Request CycleDoneMsg,
     1,
     "hotcell::CycleDone",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 cycle: u64\n"
@@ -746,7 +824,7 @@ pub struct EStopMsg {
     pub reserved: u32,
 }
 message!(
-    EStopMsg,
+    Request EStopMsg,
     1,
     "hotcell::EStop",
     "0 version: u32\n4 size: u32\n8 sequence: u64\n16 op: u32\n20 reserved: u32\n"
@@ -811,7 +889,7 @@ pub struct LoopStatsMsg {
     pub reserved: u32,
 }
 message!(
-    LoopStatsMsg,
+    State LoopStatsMsg,
     2,
     "hotcell::LoopStats",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 period_ns: u64\n24 samples: u64\n32 p50_ns: u64\n40 p99_ns: u64\n48 p999_ns: u64\n56 max_ns: u64\n64 misses: u64\n72 mode: u32\n76 reserved: u32\n"
@@ -845,6 +923,106 @@ impl LoopStatsMsg {
     pub const fn with_mode(mut self, mode: u32) -> Self {
         self.mode = mode;
         self
+    }
+}
+
+/// [`DaemonInfoMsg::backends`]: some of the cell's devices are simulated.
+pub const BACKENDS_SIM: u32 = 1;
+/// [`DaemonInfoMsg::backends`]: some of the cell's devices are real.
+pub const BACKENDS_REAL: u32 = 2;
+/// [`DaemonInfoMsg::flags`]: the daemon honours `daemon/sim_control`
+/// (`hotcell run --sim-control`).
+pub const INFO_SIM_CONTROL: u32 = 1;
+
+/// The daemon's run facts (`daemon/info`), published once at start: a
+/// client joining later gets it as the service's history (the daemon
+/// hands it to late subscribers as it does every stream's newest message).
+#[repr(C)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, bytemuck::Pod, bytemuck::Zeroable)]
+#[type_name("hotcell::DaemonInfo")]
+pub struct DaemonInfoMsg {
+    /// Layout version (1).
+    pub version: u32,
+    /// `size_of::<DaemonInfoMsg>()` (40).
+    pub size: u32,
+    /// The simulated cell's seed the daemon runs with (the config's, or
+    /// `hotcell run --seed`).
+    pub seed: u64,
+    /// The loop period, ns.
+    pub period_ns: u64,
+    /// [`LOOP_FREE_RUNNING`] or [`LOOP_LOCKSTEP`].
+    pub mode: u32,
+    /// [`BACKENDS_SIM`] and/or [`BACKENDS_REAL`] (a mixed cell has both).
+    pub backends: u32,
+    /// [`INFO_SIM_CONTROL`], or 0.
+    pub flags: u32,
+    /// The daemon's process id.
+    pub pid: u32,
+}
+message!(
+    State DaemonInfoMsg,
+    1,
+    "hotcell::DaemonInfo",
+    "0 version: u32\n4 size: u32\n8 seed: u64\n16 period_ns: u64\n24 mode: u32\n28 backends: u32\n32 flags: u32\n36 pid: u32\n"
+);
+
+impl DaemonInfoMsg {
+    /// The facts of a run: `seed`, `period_ns`, `mode`
+    /// ([`LOOP_FREE_RUNNING`], [`LOOP_LOCKSTEP`]), `backends`
+    /// ([`BACKENDS_SIM`] | [`BACKENDS_REAL`]), `flags`
+    /// ([`INFO_SIM_CONTROL`]), this process's id.
+    #[must_use]
+    pub fn new(seed: u64, period_ns: u64, mode: u32, backends: u32, flags: u32) -> Self {
+        let (version, size) = header::<Self>();
+        Self {
+            version,
+            size,
+            seed,
+            period_ns,
+            mode,
+            backends,
+            flags,
+            pid: std::process::id(),
+        }
+    }
+
+    /// Whether the daemon runs in lockstep with its controller.
+    #[must_use]
+    pub const fn lockstep(&self) -> bool {
+        self.mode == LOOP_LOCKSTEP
+    }
+
+    /// The facts as one line: `seed 1, 1000 Hz (period 1000000 ns),
+    /// lockstep, simulated backends, sim-control, pid 42, layout v1`.
+    #[must_use]
+    pub fn describe(&self) -> String {
+        let backends = match (
+            self.backends & BACKENDS_SIM != 0,
+            self.backends & BACKENDS_REAL != 0,
+        ) {
+            (true, true) => "mixed (simulated and real) backends",
+            (false, true) => "real backends",
+            (true, false) => "simulated backends",
+            (false, false) => "no backends",
+        };
+        format!(
+            "seed {}, {:.0} Hz (period {} ns), {}, {backends}{}, pid {}, layout v{}",
+            self.seed,
+            1e9 / self.period_ns.max(1) as f64,
+            self.period_ns,
+            if self.lockstep() {
+                "lockstep"
+            } else {
+                "free-running"
+            },
+            if self.flags & INFO_SIM_CONTROL != 0 {
+                ", sim-control"
+            } else {
+                ""
+            },
+            self.pid,
+            self.version
+        )
     }
 }
 
@@ -891,7 +1069,7 @@ pub struct SafetyStateMsg {
     pub error: [u8; SAFETY_ERROR_LEN],
 }
 message!(
-    SafetyStateMsg,
+    State SafetyStateMsg,
     2,
     "hotcell::SafetyState",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 state: u32\n20 reason: u32\n24 since_cycle: u64\n32 epoch: u32\n36 reserved: u32\n40 controller_id: u64\n48 text: [u8; 160]\n208 error: [u8; 192]\n"
@@ -1030,7 +1208,7 @@ pub struct SimControlMsg {
     pub device: [u8; DEVICE_NAME_LEN],
 }
 message!(
-    SimControlMsg,
+    Request SimControlMsg,
     1,
     "hotcell::SimControl",
     "0 version: u32\n4 size: u32\n8 sequence: u64\n16 op: u32\n20 fault: u32\n24 code: u32\n28 reserved: u32\n32 wrench: [f64; 6]\n80 device: [u8; 64]\n"
@@ -1131,7 +1309,7 @@ pub struct PanTiltStateMsg {
     pub command_controller_id: u64,
 }
 message!(
-    PanTiltStateMsg,
+    State PanTiltStateMsg,
     2,
     "hotcell::PanTiltState",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 pan: f64\n32 tilt: f64\n40 pan_rate: f64\n48 tilt_rate: f64\n56 settled: u32\n60 command_error: u32\n64 command_sequence: u64\n72 command_controller_id: u64\n"
@@ -1193,7 +1371,7 @@ pub struct PanTiltCommandMsg {
     pub tilt: f64,
 }
 message!(
-    PanTiltCommandMsg,
+    Request PanTiltCommandMsg,
     1,
     "hotcell::PanTiltCommand",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 op: u32\n28 reserved: u32\n32 pan: f64\n40 tilt: f64\n"
@@ -1241,7 +1419,7 @@ pub struct ProjectorStateMsg {
     pub command_controller_id: u64,
 }
 message!(
-    ProjectorStateMsg,
+    State ProjectorStateMsg,
     2,
     "hotcell::ProjectorState",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 enabled: u32\n28 command_error: u32\n32 command_sequence: u64\n40 command_controller_id: u64\n"
@@ -1293,7 +1471,7 @@ pub struct ProjectorCommandMsg {
     pub reserved: u32,
 }
 message!(
-    ProjectorCommandMsg,
+    Request ProjectorCommandMsg,
     1,
     "hotcell::ProjectorCommand",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n24 enabled: u32\n28 reserved: u32\n"
@@ -1333,7 +1511,7 @@ pub struct CameraGrabMsg {
     pub sequence: u64,
 }
 message!(
-    CameraGrabMsg,
+    Request CameraGrabMsg,
     1,
     "hotcell::CameraGrab",
     "0 version: u32\n4 size: u32\n8 controller_id: u64\n16 sequence: u64\n"
@@ -1404,7 +1582,7 @@ pub struct ImageHeaderMsg {
     pub error: u32,
 }
 message!(
-    ImageHeaderMsg,
+    State ImageHeaderMsg,
     1,
     "hotcell::ImageHeader",
     "0 version: u32\n4 size: u32\n8 cycle: u64\n16 stamp_ns: u64\n24 sequence: u64\n32 grab_sequence: u64\n40 controller_id: u64\n48 width: u32\n52 height: u32\n56 stride: u32\n60 fourcc: [u8; 4]\n64 exposure_ns: u64\n72 data_len: u32\n76 error: u32\n"
@@ -1510,6 +1688,14 @@ impl Ipc {
     pub fn subscriber<T: Message>(&self, name: &str) -> Result<Sub<T>, IpcError> {
         self.service::<T>(name)?.subscriber()
     }
+
+    /// A newest-only subscriber on `name` ([`Service::newest_subscriber`]).
+    ///
+    /// # Errors
+    /// As [`Ipc::service`], and [`IpcError::Subscriber`].
+    pub fn newest<T: Message>(&self, name: &str) -> Result<Sub<T>, IpcError> {
+        self.service::<T>(name)?.newest_subscriber()
+    }
 }
 
 /// Whether SIGINT or SIGTERM arrived (for a node created with
@@ -1519,9 +1705,9 @@ pub fn termination_requested() -> bool {
     iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
 }
 
-/// Opens or creates `name` with the contract's settings: [`MAX_PUBLISHERS`],
-/// [`MAX_SUBSCRIBERS`], [`MAX_NODES`], [`SUBSCRIBER_BUFFER`], [`HISTORY`],
-/// safe overflow.
+/// Opens or creates `name` with the contract's settings: `T::FLOW`'s
+/// [`Flow::max_publishers`], [`MAX_SUBSCRIBERS`], [`MAX_NODES`],
+/// [`SUBSCRIBER_BUFFER`], `T::FLOW`'s [`Flow::history`], safe overflow.
 ///
 /// # Errors
 /// [`IpcError::Name`], [`IpcError::Service`].
@@ -1535,11 +1721,11 @@ pub fn open_service<T: Message>(
     })?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
-        .max_publishers(MAX_PUBLISHERS)
+        .max_publishers(T::FLOW.max_publishers())
         .max_subscribers(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .subscriber_max_buffer_size(SUBSCRIBER_BUFFER)
-        .history_size(HISTORY)
+        .history_size(T::FLOW.history())
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|source| IpcError::Service {
@@ -1559,15 +1745,23 @@ impl<T: Message> Service<T> {
     /// A publisher.
     ///
     /// # Errors
-    /// [`IpcError::Publisher`].
+    /// [`IpcError::SecondWriter`] on a [`Flow::State`] service that has its
+    /// writer; [`IpcError::Publisher`].
     pub fn publisher(&self) -> Result<Pub<T>, IpcError> {
         let port = self
             .factory
             .publisher_builder()
             .create()
-            .map_err(|source| IpcError::Publisher {
-                name: self.name.clone(),
-                source,
+            .map_err(|source| match source {
+                PublisherCreateError::ExceedsMaxSupportedPublishers if T::FLOW == Flow::State => {
+                    IpcError::SecondWriter {
+                        name: self.name.clone(),
+                    }
+                }
+                source => IpcError::Publisher {
+                    name: self.name.clone(),
+                    source,
+                },
             })?;
         Ok(Pub {
             port,
@@ -1575,14 +1769,33 @@ impl<T: Message> Service<T> {
         })
     }
 
-    /// A subscriber.
+    /// A subscriber buffering [`SUBSCRIBER_BUFFER`] messages: it sees
+    /// every message ([`Sub::next`]) unless it falls that far behind.
     ///
     /// # Errors
     /// [`IpcError::Subscriber`].
     pub fn subscriber(&self) -> Result<Sub<T>, IpcError> {
+        self.subscriber_buffering(SUBSCRIBER_BUFFER, false)
+    }
+
+    /// A newest-only subscriber: it buffers [`NEWEST_BUFFER`] message, so
+    /// (on a [`Flow::State`] service, one writer, safe overflow) the
+    /// message it holds is the newest and [`Sub::latest`] is one receive,
+    /// not a drain. For readers of the newest state (the HAL backend's
+    /// devices); a reader that must see every message uses
+    /// [`Service::subscriber`].
+    ///
+    /// # Errors
+    /// [`IpcError::Subscriber`].
+    pub fn newest_subscriber(&self) -> Result<Sub<T>, IpcError> {
+        self.subscriber_buffering(NEWEST_BUFFER, T::FLOW == Flow::State)
+    }
+
+    fn subscriber_buffering(&self, buffer: usize, newest_only: bool) -> Result<Sub<T>, IpcError> {
         let port = self
             .factory
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|source| IpcError::Subscriber {
                 name: self.name.clone(),
@@ -1591,6 +1804,7 @@ impl<T: Message> Service<T> {
         Ok(Sub {
             port,
             name: self.name.clone(),
+            newest_only,
         })
     }
 }
@@ -1644,6 +1858,8 @@ impl<T: Message> Pub<T> {
 pub struct Sub<T: Message> {
     port: Subscriber<ipc::Service, T, ()>,
     name: String,
+    /// One-deep on a one-writer service: what it holds is the newest.
+    newest_only: bool,
 }
 
 impl<T: Message> Sub<T> {
@@ -1672,12 +1888,17 @@ impl<T: Message> Sub<T> {
         }
     }
 
-    /// Drains the buffer and returns the newest message ("drain to
-    /// newest"), or `None` when nothing arrived.
+    /// The newest message that arrived since the last call ("drain to
+    /// newest"), or `None` when nothing arrived. A newest-only subscriber
+    /// ([`Service::newest_subscriber`]) holds at most the newest message:
+    /// one receive; another drains its buffer.
     ///
     /// # Errors
     /// As [`Sub::next`]; a message breaking the contract fails the call.
     pub fn latest(&self) -> Result<Option<T>, IpcError> {
+        if self.newest_only {
+            return self.next();
+        }
         let mut newest = None;
         while let Some(m) = self.next()? {
             newest = Some(m);
@@ -1687,9 +1908,9 @@ impl<T: Message> Sub<T> {
 }
 
 /// Opens or creates the image service `name`: `[u8]` samples with an
-/// [`ImageHeaderMsg`] user header; [`MAX_PUBLISHERS`],
+/// [`ImageHeaderMsg`] user header; [`STATE_MAX_PUBLISHERS`],
 /// [`IMAGE_MAX_SUBSCRIBERS`], [`MAX_NODES`], [`IMAGE_SUBSCRIBER_BUFFER`],
-/// [`HISTORY`], safe overflow (fewer buffered samples than the other
+/// [`STATE_HISTORY`], safe overflow (fewer buffered samples than the other
 /// services: each publisher's shared memory holds every buffered frame).
 ///
 /// # Errors
@@ -1705,11 +1926,11 @@ pub fn open_image_service(
     node.service_builder(&sn)
         .publish_subscribe::<[u8]>()
         .user_header::<ImageHeaderMsg>()
-        .max_publishers(MAX_PUBLISHERS)
+        .max_publishers(STATE_MAX_PUBLISHERS)
         .max_subscribers(IMAGE_MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .subscriber_max_buffer_size(IMAGE_SUBSCRIBER_BUFFER)
-        .history_size(HISTORY)
+        .history_size(STATE_HISTORY)
         .enable_safe_overflow(true)
         .open_or_create()
         .map_err(|source| IpcError::Service {
@@ -1723,15 +1944,22 @@ impl Ipc {
     /// [`IMAGE_CAPACITY`] bytes).
     ///
     /// # Errors
-    /// As [`open_image_service`], and [`IpcError::Publisher`].
+    /// As [`open_image_service`], [`IpcError::SecondWriter`] (the image
+    /// service has one writer, as a [`Flow::State`] service) and
+    /// [`IpcError::Publisher`].
     pub fn image_publisher(&self, name: &str) -> Result<ImagePub, IpcError> {
         let port = open_image_service(&self.node, name)?
             .publisher_builder()
             .initial_max_slice_len(IMAGE_CAPACITY)
             .create()
-            .map_err(|source| IpcError::Publisher {
-                name: name.to_owned(),
-                source,
+            .map_err(|source| match source {
+                PublisherCreateError::ExceedsMaxSupportedPublishers => IpcError::SecondWriter {
+                    name: name.to_owned(),
+                },
+                source => IpcError::Publisher {
+                    name: name.to_owned(),
+                    source,
+                },
             })?;
         Ok(ImagePub {
             port,
@@ -1883,15 +2111,56 @@ mod tests {
     use super::*;
 
     #[test]
+    fn a_state_service_has_one_writer_a_request_service_several() {
+        let ipc = Ipc::new(false).unwrap();
+        let cell = format!("ipc-writers-{}", std::process::id());
+        let states = service_name(&cell, "writers", "joint_states").unwrap();
+        let _daemon = ipc.publisher::<JointStatesMsg>(&states).unwrap();
+        // A second daemon on the same cell name is refused.
+        let e = ipc.publisher::<JointStatesMsg>(&states).unwrap_err();
+        assert!(matches!(e, IpcError::SecondWriter { .. }), "{e}");
+        assert!(e.to_string().contains("another daemon"), "{e}");
+        let commands = service_name(&cell, "writers", "command").unwrap();
+        let _a = ipc.publisher::<ArmCommandMsg>(&commands).unwrap();
+        let _b = ipc.publisher::<ArmCommandMsg>(&commands).unwrap();
+    }
+
+    #[test]
+    fn a_request_sent_before_the_daemon_subscribed_is_not_delivered() {
+        let ipc = Ipc::new(false).unwrap();
+        let cell = format!("ipc-history-{}", std::process::id());
+        let commands = service_name(&cell, "history", "command").unwrap();
+        let controller = ipc.publisher::<ArmCommandMsg>(&commands).unwrap();
+        controller
+            .publish(ArmCommandMsg::new(1, 1, ARM_MODE_VELOCITY, &[0.1]))
+            .unwrap();
+        let daemon = ipc.subscriber::<ArmCommandMsg>(&commands).unwrap();
+        assert!(daemon.next().unwrap().is_none());
+        controller
+            .publish(ArmCommandMsg::new(1, 2, ARM_MODE_VELOCITY, &[0.1]))
+            .unwrap();
+        assert_eq!(daemon.next().unwrap().unwrap().sequence, 2);
+        // A state is: a late reader gets the newest.
+        let states = service_name(&cell, "history", "joint_states").unwrap();
+        let publisher = ipc.publisher::<JointStatesMsg>(&states).unwrap();
+        publisher.publish(JointStatesMsg::new(7, &[])).unwrap();
+        let late = ipc.newest::<JointStatesMsg>(&states).unwrap();
+        // (History is handed over when the publisher next connects.)
+        assert!(publisher.update_connections());
+        assert_eq!(late.latest().unwrap().unwrap().cycle, 7);
+    }
+
+    #[test]
     fn layouts_have_no_implicit_padding_and_documented_sizes() {
         // Sizes as documented in runtime/README.md (the Python contract).
-        assert_eq!(size_of::<ForceSampleMsg>(), 88);
+        assert_eq!(size_of::<ForceSampleMsg>(), 104);
         assert_eq!(size_of::<JointStatesMsg>(), 224);
         assert_eq!(size_of::<WheelStatesMsg>(), 144);
         assert_eq!(size_of::<ArmCommandMsg>(), 96);
         assert_eq!(size_of::<CobotCommandMsg>(), 88);
         assert_eq!(size_of::<HeartbeatMsg>(), 32);
         assert_eq!(size_of::<LoopStatsMsg>(), 80);
+        assert_eq!(size_of::<DaemonInfoMsg>(), 40);
         assert_eq!(size_of::<SafetyStateMsg>(), 400);
         assert_eq!(size_of::<SimControlMsg>(), 144);
         assert_eq!(size_of::<CycleDoneMsg>(), 24);
@@ -1907,7 +2176,11 @@ mod tests {
         assert_eq!(size_of::<ImageHeaderMsg>(), 80);
         assert_eq!(core::mem::offset_of!(ImageHeaderMsg, fourcc), 60);
         assert_eq!(core::mem::offset_of!(PanTiltStateMsg, command_sequence), 64);
-        assert_eq!(core::mem::offset_of!(ForceSampleMsg, tares), 84);
+        assert_eq!(core::mem::offset_of!(ForceSampleMsg, tare_error), 84);
+        assert_eq!(
+            core::mem::offset_of!(ForceSampleMsg, tare_controller_id),
+            96
+        );
         assert_eq!(core::mem::offset_of!(SimControlMsg, device), 80);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, text), 48);
         assert_eq!(core::mem::offset_of!(SafetyStateMsg, error), 208);
@@ -1952,6 +2225,8 @@ mod tests {
         );
         assert_eq!(layout_end::<HeartbeatMsg>(), size_of::<HeartbeatMsg>());
         assert_eq!(layout_end::<LoopStatsMsg>(), size_of::<LoopStatsMsg>());
+        assert_eq!(layout_end::<DaemonInfoMsg>(), size_of::<DaemonInfoMsg>());
+        assert_eq!(core::mem::offset_of!(DaemonInfoMsg, pid), 36);
         assert_eq!(layout_end::<SafetyStateMsg>(), size_of::<SafetyStateMsg>());
         assert_eq!(layout_end::<SimControlMsg>(), size_of::<SimControlMsg>());
         assert_eq!(layout_end::<CycleDoneMsg>(), size_of::<CycleDoneMsg>());

@@ -22,7 +22,11 @@
 //! - an E-stop is engaged (the console's, or an E-stop input).
 //!
 //! The reason is latched (with its cycle and a text) until a re-arm, which
-//! is refused while any cause persists. What the safe state *is* (drives
+//! is refused while any cause persists — and, with
+//! [`Supervisor::with_fault_clearance`], until no device has faulted for
+//! that many consecutive cycles: a device whose read came late (its driver
+//! not scheduled in time) reports nothing for a cycle, which is not a
+//! device seen healthy. What the safe state *is* (drives
 //! quick-stopped, wheels φ = 0, cylinder stopped, projectors off) is the
 //! daemon's to apply when [`Transition::EnteredSafe`] is returned.
 
@@ -215,6 +219,10 @@ pub struct Supervisor {
     epoch: u32,
     last: Option<LastBeat>,
     trips: u64,
+    /// Cycles without a device fault needed before a re-arm.
+    fault_clearance: u64,
+    /// The last cycle a device fault was seen.
+    last_fault: Option<u64>,
 }
 
 impl Supervisor {
@@ -237,7 +245,38 @@ impl Supervisor {
             epoch: 1,
             last: None,
             trips: 0,
+            fault_clearance: 0,
+            last_fault: None,
         }
+    }
+
+    /// Refuses a re-arm until no device fault has been seen for `cycles`
+    /// consecutive cycles (0, the default: only the arming cycle must be
+    /// free of faults). A device that faulted must be seen healthy for
+    /// longer than a late driver can hide its fault (the daemon's driver
+    /// deadline): until its driver reports late, a driver that has not
+    /// answered reports nothing, and the controller, asking to arm every
+    /// cycle, would re-arm on a fault that persists. Tripping is not
+    /// delayed: a fault trips an armed cell in the cycle it is seen.
+    #[must_use]
+    pub const fn with_fault_clearance(mut self, cycles: u64) -> Self {
+        self.fault_clearance = cycles;
+        self
+    }
+
+    /// The cycles without a device fault a re-arm needs.
+    #[must_use]
+    pub const fn fault_clearance(&self) -> u64 {
+        self.fault_clearance
+    }
+
+    /// Whether a device fault was seen at `cycle` or in the
+    /// [`Self::fault_clearance`] cycles before it (re-arming is refused
+    /// meanwhile).
+    #[must_use]
+    pub fn recently_faulted(&self, cycle: u64) -> bool {
+        self.last_fault
+            .is_some_and(|f| cycle.saturating_sub(f) <= self.fault_clearance)
     }
 
     /// The settings.
@@ -314,6 +353,9 @@ impl Supervisor {
                 cycle,
             });
         }
+        if !input.faults.is_empty() {
+            self.last_fault = Some(self.last_fault.map_or(cycle, |f| f.max(cycle)));
+        }
         match self.state {
             SafetyState::Armed { controller, .. } => {
                 if let Some(t) = self.armed_cause(cycle, controller, input) {
@@ -330,7 +372,8 @@ impl Supervisor {
                     && hb.arm_epoch != 0
                     && hb.arm_epoch == epoch
                     && input.estop.is_none()
-                    && input.faults.is_empty();
+                    && input.faults.is_empty()
+                    && !self.recently_faulted(cycle);
                 if may_arm {
                     self.state = SafetyState::Armed {
                         controller: hb.controller_id,
@@ -581,6 +624,111 @@ mod tests {
             ..beat(7, 12, 5)
         };
         assert_eq!(s.step(11, &still), Transition::None);
+    }
+
+    fn faulted<'a>(faults: &'a [Fault<'a>], id: u64, seq: u64, arm_epoch: u32) -> CycleInput<'a> {
+        CycleInput {
+            faults,
+            ..beat(id, seq, arm_epoch)
+        }
+    }
+
+    #[test]
+    fn a_device_that_faulted_must_be_seen_healthy_for_the_clearance_before_re_arming() {
+        let mut s = Supervisor::new(SupervisorConfig {
+            heartbeat_deadline: 10,
+        })
+        .with_fault_clearance(3);
+        assert_eq!(s.fault_clearance(), 3);
+        assert_eq!(s.step(1, &beat(7, 1, 1)), Transition::Armed, "no fault yet");
+        // The fault trips the cell in the cycle it is seen: the clearance
+        // never delays a trip.
+        let dead = [Fault::DriverDead { device: "arm" }];
+        assert_eq!(s.step(5, &faulted(&dead, 7, 2, 0)), Transition::EnteredSafe);
+        let SafetyState::Safe { trip, epoch } = s.state().clone() else {
+            panic!("not safe")
+        };
+        assert_eq!((trip.reason, trip.cycle), (SafeReason::DriverDead, 5));
+        // The controller asks to arm every cycle with the new epoch: the
+        // three cycles after the fault are not enough…
+        for c in 6..=8 {
+            assert!(s.recently_faulted(c), "cycle {c}");
+            assert_eq!(s.step(c, &beat(7, c, epoch)), Transition::None, "cycle {c}");
+        }
+        // …a fault seen again (a read that came late hid it for a cycle)
+        // starts the count over…
+        assert_eq!(s.step(9, &faulted(&dead, 7, 9, epoch)), Transition::None);
+        for c in 10..=12 {
+            assert_eq!(s.step(c, &beat(7, c, epoch)), Transition::None, "cycle {c}");
+        }
+        assert!(
+            matches!(s.state(), SafetyState::Safe { trip, .. } if trip.reason == SafeReason::DriverDead && trip.cycle == 5),
+            "the first trip stays latched"
+        );
+        // …and three healthy cycles in a row allow it.
+        assert!(!s.recently_faulted(13));
+        assert_eq!(s.step(13, &beat(7, 13, epoch)), Transition::Armed);
+        assert_eq!(s.trips(), 1);
+    }
+
+    #[test]
+    fn a_fault_hidden_every_other_cycle_never_lets_the_cell_re_arm() {
+        // A driver starved of the CPU: its read answers too late every
+        // other cycle, so the persisting fault is seen every second cycle.
+        let stale = [Fault::Stale {
+            device: "handle-ft",
+        }];
+        for clearance in [1, 2, 20] {
+            let mut s =
+                Supervisor::new(SupervisorConfig::default()).with_fault_clearance(clearance);
+            assert_eq!(s.step(1, &beat(7, 1, 1)), Transition::Armed);
+            assert_eq!(
+                s.step(2, &faulted(&stale, 7, 2, 0)),
+                Transition::EnteredSafe
+            );
+            let epoch = s.epoch();
+            for c in 3..200 {
+                let input = if c % 2 == 0 {
+                    faulted(&stale, 7, c, epoch)
+                } else {
+                    beat(7, c, epoch)
+                };
+                assert_eq!(
+                    s.step(c, &input),
+                    Transition::None,
+                    "clearance {clearance}, cycle {c}"
+                );
+            }
+            assert!(!s.is_armed());
+        }
+        // Without a clearance (the default) the hidden cycle re-arms it:
+        // the hazard the clearance is for.
+        let mut s = Supervisor::new(SupervisorConfig::default());
+        assert_eq!(s.fault_clearance(), 0);
+        assert_eq!(s.step(1, &beat(7, 1, 1)), Transition::Armed);
+        assert_eq!(
+            s.step(2, &faulted(&stale, 7, 2, 0)),
+            Transition::EnteredSafe
+        );
+        let epoch = s.epoch();
+        assert_eq!(s.step(3, &beat(7, 3, epoch)), Transition::Armed);
+    }
+
+    #[test]
+    fn the_clearance_does_not_hold_an_e_stop_reset_or_a_controller_restart() {
+        // Only device faults start the clearance: a released E-stop, or a
+        // restarted controller, re-arms at once.
+        let mut s = Supervisor::new(SupervisorConfig::default()).with_fault_clearance(5);
+        assert_eq!(s.step(1, &beat(7, 1, 1)), Transition::Armed);
+        let estop = CycleInput {
+            estop: Some("console"),
+            ..beat(7, 2, 0)
+        };
+        assert_eq!(s.step(2, &estop), Transition::EnteredSafe);
+        assert!(!s.recently_faulted(3));
+        assert_eq!(s.step(3, &beat(7, 3, s.epoch())), Transition::Armed);
+        assert_eq!(s.step(4, &beat(8, 1, 0)), Transition::EnteredSafe);
+        assert_eq!(s.step(5, &beat(8, 2, s.epoch())), Transition::Armed);
     }
 
     #[test]

@@ -457,6 +457,25 @@ fn the_shipped_configs_load() {
         }
         assert_eq!(c.scene.len(), 3);
     }
+    // The sim cell (shared by the test suites) records only when asked;
+    // the real one every run, into the systemd unit's state directory.
+    assert!(
+        parse(SIM_CELL, "sim-cell.toml")
+            .unwrap()
+            .recording
+            .is_none()
+    );
+    let real = parse(REAL_CELL, "example-real-cell.toml").unwrap();
+    let r = real.recording.as_ref().unwrap().get_ref();
+    assert!(r.enabled);
+    assert_eq!(
+        r.directory(),
+        std::path::PathBuf::from("/var/lib/hotcell/recordings")
+    );
+    assert_eq!(
+        (*r.keep.get_ref(), r.compression),
+        (50, RecordingCompression::Zstd)
+    );
 }
 
 #[test]
@@ -1195,4 +1214,78 @@ fn a_cobot_operator_input_needs_the_cobot_and_names_its_fields() {
     assert_ne!(no_handle, with(r#"{ kind = "cobot" }"#));
     let e = err(&no_handle);
     assert!(e.to_string().contains("cobot-handle"), "{e}");
+}
+
+#[test]
+fn the_recording_section_parses_with_defaults_and_is_optional() {
+    let c = parse(BASE, "test.toml").unwrap();
+    assert!(c.recording.is_none(), "absent: no recording policy");
+    let c = parse(
+        &with_extra("[recording]\ndirectory = \"/var/lib/hotcell/recordings\"\n"),
+        "test.toml",
+    )
+    .unwrap();
+    let r = c.recording.as_ref().unwrap().get_ref();
+    assert_eq!(
+        r.directory(),
+        std::path::PathBuf::from("/var/lib/hotcell/recordings")
+    );
+    assert_eq!(*r.keep.get_ref(), DEFAULT_RECORDING_KEEP);
+    assert_eq!(r.compression, RecordingCompression::Zstd);
+    assert!(r.enabled);
+    let c = parse(
+        &with_extra(
+            "[recording]\ndirectory = \"rec\"\nkeep = 0\ncompression = \"none\"\nenabled = false\n",
+        ),
+        "test.toml",
+    )
+    .unwrap();
+    let r = c.recording.as_ref().unwrap().get_ref();
+    assert_eq!(r.directory(), std::path::PathBuf::from("rec"));
+    assert_eq!(*r.keep.get_ref(), 0);
+    assert_eq!(
+        hotcell_runtime::record::Compression::from(r.compression),
+        hotcell_runtime::record::Compression::None
+    );
+    assert!(!r.enabled);
+}
+
+#[test]
+fn recording_errors_name_the_key() {
+    // BASE has 29 lines; the blank line of `with_extra` is 30, `[recording]` 31.
+    let rec = |body: &str| with_extra(&format!("[recording]\n{body}\n"));
+    let e = err(&rec("keep = 3"));
+    assert_at(&e, ConfigErrorKind::MissingField, 31, 1);
+    assert!(
+        e.to_string()
+            .contains("missing field `directory` in [recording]"),
+        "{e}"
+    );
+    let e = err(&rec("directory = \"d\"\ncompression = \"lz4\""));
+    assert_at(&e, ConfigErrorKind::UnknownVariant, 33, 15);
+    assert!(
+        e.to_string()
+            .contains("unknown compression `lz4` for [recording], expected one of: none, zstd"),
+        "{e}"
+    );
+    let e = err(&rec("directory = \"d\"\nkeep = -1"));
+    assert_at(&e, ConfigErrorKind::InvalidValue, 33, 8);
+    assert!(e.to_string().contains("`keep` of [recording]"), "{e}");
+    let e = err(&rec("directory = \"d\"\nkeep = \"all\""));
+    assert_at(&e, ConfigErrorKind::InvalidType, 33, 8);
+    assert!(e.to_string().contains("`keep` of [recording]"), "{e}");
+    let e = err(&rec("directory = \"d\"\nenabled = \"yes\""));
+    assert_at(&e, ConfigErrorKind::InvalidType, 33, 11);
+    assert!(e.to_string().contains("`enabled` of [recording]"), "{e}");
+    let e = err(&rec("directory = \"  \""));
+    assert_at(&e, ConfigErrorKind::InvalidValue, 32, 13);
+    assert!(e.to_string().contains("[recording]: `directory`"), "{e}");
+    let e = err(&rec("directory = \"d\"\nkept = 3"));
+    assert_at(&e, ConfigErrorKind::UnknownField, 33, 1);
+    assert!(
+        e.to_string().contains(
+            "unknown field `kept` in [recording], expected one of: directory, keep, compression, enabled"
+        ),
+        "{e}"
+    );
 }

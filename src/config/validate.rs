@@ -1152,6 +1152,9 @@ impl CellConfig {
         if let Some(i) = &self.inspection {
             note(i.get_ref().check(i.span()));
         }
+        if let Some(r) = &self.recording {
+            note(r.get_ref().check());
+        }
         note(self.check_names());
         for a in &self.arm {
             note(a.get_ref().check());

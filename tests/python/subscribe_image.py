@@ -44,7 +44,7 @@ def main() -> int:
         node.service_builder(iox2.ServiceName.new(f"hotcell/{cell}/{camera}/image"))
         .publish_subscribe(iox2.Slice[ctypes.c_uint8])
         .user_header(ImageHeader)
-        .max_publishers(4)
+        .max_publishers(1)
         .max_subscribers(4)
         .max_nodes(32)
         .subscriber_max_buffer_size(2)

@@ -20,7 +20,9 @@ class ForceSample(ctypes.Structure):
         ("sequence", ctypes.c_uint64),
         ("wrench", ctypes.c_double * 6),
         ("saturated", ctypes.c_uint32),
-        ("reserved", ctypes.c_uint32),
+        ("tare_error", ctypes.c_uint32),
+        ("tare_sequence", ctypes.c_uint64),
+        ("tare_controller_id", ctypes.c_uint64),
     ]
 
     @staticmethod
@@ -30,14 +32,14 @@ class ForceSample(ctypes.Structure):
 
 def main() -> int:
     cell, sensor, wanted = sys.argv[1], sys.argv[2], int(sys.argv[3])
-    assert ctypes.sizeof(ForceSample) == 88
+    assert ctypes.sizeof(ForceSample) == 104
     iox2.set_log_level_from_env_or(iox2.LogLevel.Error)
     node = iox2.NodeBuilder.new().create(iox2.ServiceType.Ipc)
     service = (
         node.service_builder(iox2.ServiceName.new(f"hotcell/{cell}/{sensor}/wrench"))
         .publish_subscribe(ForceSample)
-        .max_publishers(4)
-        .max_subscribers(16)
+        .max_publishers(1)
+        .max_subscribers(8)
         .max_nodes(32)
         .subscriber_max_buffer_size(8)
         .history_size(1)
@@ -53,7 +55,7 @@ def main() -> int:
             time.sleep(0.0005)
             continue
         m = sample.payload().contents
-        if m.version != 1 or m.size != 88:
+        if m.version != 2 or m.size != 104:
             print(f"contract: version {m.version} size {m.size}", file=sys.stderr)
             return 1
         w = list(m.wrench)

@@ -56,7 +56,9 @@
 //!   reset (controlword bit 7 rising) resets the plant.
 //! - [`Cia402Emulator::disconnect`] takes the node off the bus;
 //!   [`Cia402Emulator::set_silent`] keeps it on the bus (it still
-//!   acknowledges frames) but mute, as a node whose application died.
+//!   acknowledges frames) but mute, as a node whose application died;
+//!   [`Cia402Emulator::set_refuse_enable`] keeps it from entering
+//!   operation enabled, as a drive whose power stage will not come up.
 //!
 //! # Time
 //! Nothing happens between calls of [`Cia402Emulator::advance`], which
@@ -171,6 +173,8 @@ struct Node<S> {
     transfer: Transfer,
     setpoint_ack: bool,
     silent: bool,
+    /// Refuses to enter operation enabled (stays where it is).
+    refuse_enable: bool,
     heartbeat: HeartbeatSchedule,
     stats: Cia402EmulatorStats,
 }
@@ -226,6 +230,7 @@ where
             transfer: Transfer::Idle,
             setpoint_ack: false,
             silent: false,
+            refuse_enable: false,
             heartbeat: HeartbeatSchedule::new(),
             stats: Cia402EmulatorStats::default(),
         };
@@ -374,6 +379,9 @@ where
         let cw = self.int(p402::CONTROLWORD, 0) as u16;
         let before = self.state;
         let mut after = p402::transition(before, self.prev_cw, cw);
+        if after == State::OperationEnabled && before != after && self.refuse_enable {
+            after = before;
+        }
         if before == State::Fault && after != State::Fault {
             if self.servo.reset_fault().is_err() {
                 after = State::Fault;
@@ -893,6 +901,14 @@ where
     /// frames but sends nothing, heartbeats included.
     pub fn set_silent(&self, silent: bool) {
         locked(&self.node).silent = silent;
+    }
+
+    /// Makes the drive refuse (or accept again) to enable: the controlword
+    /// asking for operation enabled leaves it in the state it is in
+    /// (switched on, typically), as a drive whose power stage will not
+    /// come up. A drive already enabled stays enabled.
+    pub fn set_refuse_enable(&self, refuse: bool) {
+        locked(&self.node).refuse_enable = refuse;
     }
 
     /// The drive's power state.
