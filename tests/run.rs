@@ -16,6 +16,10 @@ use hotcell_runtime::ipc::{
 use hotcell_runtime::ipc::{LOOP_LOCKSTEP, LoopStatsMsg};
 use hotcell_runtime::supervisor::SafeReason;
 
+#[path = "support/wait.rs"]
+mod wait;
+use wait::{PHASE, read_line_containing, wait_for};
+
 /// The environment variable that turns the ignored `controller_process`
 /// test into the controller child: the cell name to control.
 const CONTROLLER_ENV: &str = "HOTCELL_TEST_CONTROLLER_CELL";
@@ -23,10 +27,6 @@ const CONTROLLER_ENV: &str = "HOTCELL_TEST_CONTROLLER_CELL";
 const DEADLINE: u64 = 20;
 /// Joint velocity the controller commands on joint 1, rad/s.
 const JOG: f64 = 0.5;
-/// Liveness bound for each phase (not a timing assertion: the checks are
-/// on cycle counts and states).
-const PHASE: Duration = Duration::from_secs(30);
-
 /// Kills the children when the test ends, however it ends.
 struct Reap(Vec<Child>);
 
@@ -48,29 +48,6 @@ fn serial() -> std::sync::MutexGuard<'static, ()> {
     SERIAL
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
-
-fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
-    }
 }
 
 #[test]

@@ -25,8 +25,11 @@ use hotcell_runtime::supervisor::SafeReason;
 mod daemon;
 #[path = "support/real_cell.rs"]
 mod real_cell;
+#[path = "support/wait.rs"]
+mod wait;
 
-use daemon::{start_daemon, status, stop_daemon, wait_for};
+use daemon::{start_daemon, status, stop_daemon};
+use wait::wait_for;
 
 use real_cell::CanRig;
 

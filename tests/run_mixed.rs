@@ -46,8 +46,11 @@ mod daemon;
 mod emulator;
 #[path = "support/real_cell.rs"]
 mod real_cell;
+#[path = "support/wait.rs"]
+mod wait;
 
-use daemon::{start_daemon, status, stop_daemon, wait_for};
+use daemon::{start_daemon, status, stop_daemon};
+use wait::wait_for;
 
 use emulator::Emulator;
 use real_cell::CanRig;

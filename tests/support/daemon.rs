@@ -1,14 +1,13 @@
 //! A `hotcell run` daemon on a cell with real backends, as the root
 //! package's real-device suites start, watch and stop it
-//! (`#[path = "support/daemon.rs"] mod daemon;`).
+//! (`#[path = "support/daemon.rs"] mod daemon;`, beside
+//! `#[path = "support/wait.rs"] mod wait;`).
 
 use std::io::BufReader;
 use std::path::Path;
 use std::process::{Child, ChildStdout, Command, Stdio};
-use std::time::{Duration, Instant};
 
-/// How long a phase of a test may wait for the daemon.
-pub(crate) const PHASE: Duration = Duration::from_secs(30);
+use crate::wait::read_line_containing;
 
 /// A child process killed and reaped when dropped (a failing test leaves
 /// no daemon or emulator behind).
@@ -18,31 +17,6 @@ impl Drop for Reaped {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
-    }
-}
-
-/// `f`'s first `Some`, polled every millisecond for up to [`PHASE`].
-pub(crate) fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
-    let start = Instant::now();
-    loop {
-        if let Some(v) = f() {
-            return v;
-        }
-        assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
-        std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-/// The next line of `r` containing `needle`.
-pub(crate) fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
     }
 }
 
