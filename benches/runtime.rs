@@ -10,7 +10,8 @@
 //!    - raw iceoryx2: a `u64` ping-pong (`send_copy`, `receive`);
 //!    - HAL over iceoryx2: the controller's path, through the HAL traits —
 //!      [`ArmVelocity::command_velocities`] on an [`IpcArm`] (length and
-//!      limit checks, an `ArmCommandMsg` published), the daemon's side
+//!      limit checks, an `ArmCommandMsg` published: the command service's
+//!      one publisher), the daemon's side
 //!      taking it contract-checked (`Sub::next`), applying the velocities
 //!      to its `JointState`s and publishing them (`JointStatesMsg`), and
 //!      [`Arm::joint_states`] on the `IpcArm` (the newest state: one
@@ -258,7 +259,10 @@ fn joints<const N: usize>() -> [JointState; N] {
 }
 
 /// The HAL path: one block of `ArmVelocity::command_velocities` →
-/// daemon → `Arm::joint_states` answering it, through `IpcArm`.
+/// daemon → `Arm::joint_states` answering it, through `IpcArm`, whose
+/// publisher is the command service's only one (a cell with one
+/// controller; every other publisher would add a connection the daemon's
+/// receive walks, as in the raw and message paths, which have one too).
 fn hal_block(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm, out: &mut Vec<u64>) {
     let cmd = hc::service_name(tag, "arm", "command").unwrap();
     let states = hc::service_name(tag, "arm", "joint_states").unwrap();
@@ -270,26 +274,24 @@ fn hal_block(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm, out: &mut Vec<u64>) 
         let publ = ipc.publisher::<JointStatesMsg>(&states).unwrap();
         let mut joints = joints::<6>();
         ready_tx.send(()).unwrap();
-        loop {
+        // The arm's commands are its only ones (one publisher, as a cell
+        // with one controller): it answers as many as the block sends.
+        let mut answered = 0;
+        while answered < WARMUP + BLOCK {
             if let Some(c) = sub.next().unwrap() {
-                if c.mode == u32::MAX {
-                    return;
-                }
                 for (j, v) in joints.iter_mut().zip(c.values()) {
                     j.velocity = *v;
                     j.stamp = Timestamp::from_nanos(c.sequence);
                 }
                 publ.publish(JointStatesMsg::new(c.sequence, &joints))
                     .unwrap();
+                answered += 1;
             }
         }
     });
     let ipc = Ipc::new(false).unwrap();
     ready_rx.recv().unwrap();
     let mut arm = arm(&ipc, tag);
-    let stop = ipc
-        .publisher::<ArmCommandMsg>(&hc::service_name(tag, "arm", "command").unwrap())
-        .unwrap();
     let mut back = joints::<6>();
     let velocities = [0.1, -0.2, 0.3, -0.4, 0.5, -0.6];
     for i in 1..=(WARMUP + BLOCK) as u64 {
@@ -303,8 +305,6 @@ fn hal_block(tag: &str, arm: &dyn Fn(&Ipc, &str) -> IpcArm, out: &mut Vec<u64>) 
             out.push(u64::try_from(t.elapsed().as_nanos()).unwrap());
         }
     }
-    stop.publish(ArmCommandMsg::new(0, 0, u32::MAX, &[]))
-        .unwrap();
     daemon.join().unwrap();
 }
 

@@ -111,7 +111,7 @@ use hotcell_runtime::ipc::{
 };
 use hotcell_runtime::periodic::{MonotonicLoopClock, Periodic};
 use hotcell_runtime::record::{BackgroundRecorder, Recorder, Topic};
-use hotcell_runtime::rt::{self, RtRequest};
+use hotcell_runtime::rt::{self, RtOutcome, RtRequest};
 use hotcell_runtime::stats::LoopStats;
 use hotcell_runtime::supervisor::{
     CycleInput, Fault, Heartbeat, SafeReason, SafetyState, Supervisor, SupervisorConfig, Transition,
@@ -137,7 +137,8 @@ pub(crate) struct RunArgs {
     /// goes to its safe state.
     #[arg(long, default_value_t = 10)]
     heartbeat_deadline: u64,
-    /// SCHED_FIFO priority (1-99) for the loop thread, when permitted.
+    /// SCHED_FIFO priority (1-99) for the loop thread and the driver
+    /// threads, when permitted.
     #[arg(long)]
     rt_priority: Option<u8>,
     /// Lock the process's memory (mlockall), when permitted.
@@ -842,6 +843,9 @@ struct Daemon {
     info_pub: Pub<ipc::DaemonInfoMsg>,
     /// Commands refused (NaN, wrong length, not from the armed controller).
     refused: u64,
+    /// What the driver threads got of `--rt-priority` (a line for the
+    /// start-up report).
+    driver_rt: String,
     /// Messages that failed to publish or receive.
     ipc_errors: u64,
     last_controller: u64,
@@ -871,6 +875,101 @@ struct Daemon {
 fn rec<T: Message>(r: &mut Option<BackgroundRecorder>, topic: Option<Topic>, at: u64, msg: &T) {
     if let (Some(r), Some(t)) = (r.as_mut(), topic) {
         r.record(t, at, msg);
+    }
+}
+
+/// Starts the daemon's driver tasks, each thread under `SCHED_FIFO` at
+/// `fifo` when given, and keeps what the system granted.
+struct DriverSpawner {
+    fifo: Option<u8>,
+    outcomes: Vec<RtOutcome>,
+}
+
+impl DriverSpawner {
+    fn spawn<D: Send + 'static, R: Send + 'static>(
+        &mut self,
+        name: &str,
+        device: D,
+    ) -> std::io::Result<DriverTask<D, R>> {
+        let (task, outcome) = DriverTask::spawn_with(name, device, self.fifo)?;
+        self.outcomes.push(outcome);
+        Ok(task)
+    }
+
+    /// One line: how many driver threads got `SCHED_FIFO`, and the first
+    /// refusal's reason.
+    fn report(&self) -> String {
+        let Some(p) = self.fifo else {
+            return "driver threads: normal scheduler".to_owned();
+        };
+        let granted = self
+            .outcomes
+            .iter()
+            .filter(|o| **o == RtOutcome::Applied)
+            .count();
+        let refused = self.outcomes.iter().find_map(|o| match o {
+            RtOutcome::Refused(why) => Some(why.as_str()),
+            _ => None,
+        });
+        match refused {
+            None => format!("driver threads: SCHED_FIFO {p} ({granted} threads)"),
+            Some(why) => format!(
+                "driver threads: SCHED_FIFO {p} for {granted} of {} threads, not applied ({why})",
+                self.outcomes.len()
+            ),
+        }
+    }
+}
+
+/// A controller's command: it names its controller.
+trait Commanded: Message {
+    /// The controller that sent it.
+    fn controller_id(&self) -> u64;
+}
+
+impl Commanded for ArmCommandMsg {
+    fn controller_id(&self) -> u64 {
+        self.controller_id
+    }
+}
+
+impl Commanded for CobotCommandMsg {
+    fn controller_id(&self) -> u64 {
+        self.controller_id
+    }
+}
+
+/// Drains a command service, recording every command taken (on `topic`,
+/// at `now_ns`), and returns the newest of the armed controller's
+/// (`armed`). Every command of another controller is refused: one that is
+/// not armed cannot hide the armed controller's command of the cycle (a
+/// drain keeping only the newest would drop it when the other wrote last).
+/// A receive error ends the drain, counted, with nothing applied. `out`:
+/// the recorder, the refused and the IPC-error counts.
+fn drain_armed<T: Commanded>(
+    sub: &Sub<T>,
+    armed: Option<u64>,
+    topic: Option<Topic>,
+    now_ns: u64,
+    (recorder, refused, ipc_errors): (&mut Option<BackgroundRecorder>, &mut u64, &mut u64),
+) -> Option<T> {
+    let mut newest = None;
+    loop {
+        match sub.next() {
+            Ok(Some(cmd)) => {
+                rec(recorder, topic, now_ns, &cmd);
+                if armed == Some(cmd.controller_id()) {
+                    newest = Some(cmd);
+                } else {
+                    *refused += 1;
+                }
+            }
+            Ok(None) => return newest,
+            Err(_) => {
+                *ipc_errors += 1;
+                return None;
+            }
+        }
     }
 }
 
@@ -1019,6 +1118,11 @@ impl Daemon {
             Some((BusCycler::spawn(bus_specs, tx)?, rx))
         };
         let svc = |device: &str, stream: &str| ipc::service_name(cell_name, device, stream);
+        // Driver threads under SCHED_FIFO at the loop's `--rt-priority`.
+        let mut drivers = DriverSpawner {
+            fifo: args.rt_priority,
+            outcomes: Vec::new(),
+        };
         let mut arms = Vec::new();
         for e in &inv.arms {
             let raw = cell.arm(&e.name)?;
@@ -1028,7 +1132,7 @@ impl Daemon {
             let dev = Clamped::arm(raw, &limits)
                 .with_context(|| format!("limits of arm `{}`", e.name))?;
             arms.push(ArmPort {
-                task: DriverTask::spawn(&e.name, dev)?,
+                task: drivers.spawn(&e.name, dev)?,
                 dof,
                 tool: ToolPose {
                     publisher: ipc.publisher(&svc(&e.name, "tool_pose")?)?,
@@ -1045,7 +1149,7 @@ impl Daemon {
         let mut forces = Vec::new();
         for e in &inv.force_sensors {
             forces.push(ForcePort {
-                task: DriverTask::spawn(&e.name, cell.force_sensor(&e.name)?)?,
+                task: drivers.spawn(&e.name, cell.force_sensor(&e.name)?)?,
                 wrench_pub: ipc.publisher(&svc(&e.name, "wrench")?)?,
                 tare_sub: ipc.subscriber(&svc(&e.name, "tare")?)?,
                 tare_acked: ((0, 0), COMMAND_APPLIED),
@@ -1064,14 +1168,14 @@ impl Daemon {
                 let w = cell.wheel(&e.name)?;
                 let l = w.limits();
                 let dev = Clamped::steered_wheel(w, &l)?;
-                wheels.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
+                wheels.push((name_of(&e.name), drivers.spawn(&e.name, dev)?));
             }
             let cylinder = match inv.cylinders.first() {
                 Some(e) => {
                     let c = cell.cylinder(&e.name)?;
                     let l = c.limits();
                     let dev = Clamped::power_cylinder(c, &l)?;
-                    Some((name_of(&e.name), DriverTask::spawn(&e.name, dev)?))
+                    Some((name_of(&e.name), drivers.spawn(&e.name, dev)?))
                 }
                 None => None,
             };
@@ -1087,7 +1191,7 @@ impl Daemon {
         let mut projector_io = Vec::new();
         for e in &inv.projectors {
             let dev = cell.projector(&e.name)?;
-            projectors.push((name_of(&e.name), DriverTask::spawn(&e.name, dev)?));
+            projectors.push((name_of(&e.name), drivers.spawn(&e.name, dev)?));
             projector_io.push(ProjectorIo {
                 state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
@@ -1104,7 +1208,7 @@ impl Daemon {
             let dev = Clamped::pan_tilt(raw, &limits)
                 .with_context(|| format!("limits of pan/tilt unit `{}`", e.name))?;
             pan_tilts.push(PanTiltPort {
-                task: DriverTask::spawn(&e.name, dev)?,
+                task: drivers.spawn(&e.name, dev)?,
                 state_pub: ipc.publisher(&svc(&e.name, "state")?)?,
                 command_sub: ipc.subscriber(&svc(&e.name, "command")?)?,
                 acked: ((0, 0), COMMAND_APPLIED),
@@ -1118,7 +1222,7 @@ impl Daemon {
         for e in &inv.cameras {
             let dev = cell.camera(&e.name)?;
             cameras.push(CameraPort {
-                task: DriverTask::spawn(&e.name, dev)?,
+                task: drivers.spawn(&e.name, dev)?,
                 grab_sub: ipc.subscriber(&svc(&e.name, "grab")?)?,
                 image_pub: ipc.image_publisher(&svc(&e.name, "image")?)?,
                 held: None,
@@ -1140,6 +1244,7 @@ impl Daemon {
             }
         }
         Ok(Self {
+            driver_rt: drivers.report(),
             details: vec![None; names.len()],
             names,
             arms,
@@ -2146,16 +2251,11 @@ impl Daemon {
         let deadline = Instant::now() + self.reply_wait;
         let mut sent = Vec::new();
         for (i, a) in self.arms.iter_mut().enumerate() {
-            let Ok(newest) = a.command_sub.latest() else {
-                self.ipc_errors += 1;
+            let out = (&mut self.rec, &mut self.refused, &mut self.ipc_errors);
+            let topic = a.topics.map(|t| t.1);
+            let Some(cmd) = drain_armed(&a.command_sub, armed, topic, self.now_ns, out) else {
                 continue;
             };
-            let Some(cmd) = newest else { continue };
-            rec(&mut self.rec, a.topics.map(|t| t.1), self.now_ns, &cmd);
-            if armed != Some(cmd.controller_id) {
-                self.refused += 1;
-                continue;
-            }
             let values = cmd.values().to_vec();
             let mode = cmd.mode;
             if a.task.submit(cycle, move |d| {
@@ -2171,12 +2271,12 @@ impl Daemon {
         }
         let mut cobot_sent = false;
         if let Some(c) = &mut self.cobot {
-            match c.command_sub.latest() {
-                Err(_) => self.ipc_errors += 1,
-                Ok(None) => {}
-                Ok(Some(cmd)) => {
-                    rec(&mut self.rec, c.topics.map(|t| t.1), self.now_ns, &cmd);
-                    if armed != Some(cmd.controller_id) || cmd.count as usize != c.wheels.len() {
+            let out = (&mut self.rec, &mut self.refused, &mut self.ipc_errors);
+            let topic = c.topics.map(|t| t.1);
+            match drain_armed(&c.command_sub, armed, topic, self.now_ns, out) {
+                None => {}
+                Some(cmd) => {
+                    if cmd.count as usize != c.wheels.len() {
                         self.refused += 1;
                     } else {
                         for (i, (_, w)) in c.wheels.iter_mut().enumerate() {
@@ -2921,7 +3021,7 @@ pub(crate) fn run(args: &RunArgs) -> anyhow::Result<ExitCode> {
             sup.config().heartbeat_deadline,
             d.driver_deadline
         )?;
-        writeln!(o, "hotcell run: {rt_report}")?;
+        writeln!(o, "hotcell run: {rt_report}; {}", d.driver_rt)?;
         writeln!(o, "hotcell run: daemon/info: {}", info.describe())?;
         writeln!(
             o,
@@ -3446,5 +3546,56 @@ mod recording {
             );
             let _ = std::fs::remove_dir_all(&dir);
         }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+mod drain_tests {
+    use super::*;
+
+    /// A cell name of this test process's own.
+    fn cell(what: &str) -> String {
+        format!("drain-{what}-{}", std::process::id())
+    }
+
+    #[test]
+    fn the_armed_controllers_command_is_taken_when_another_wrote_last() {
+        let ipc = Ipc::new(false).unwrap();
+        let name = ipc::service_name(&cell("armed"), "arm", "command").unwrap();
+        let sub = ipc.subscriber::<ArmCommandMsg>(&name).unwrap();
+        let armed = ipc.publisher::<ArmCommandMsg>(&name).unwrap();
+        let other = ipc.publisher::<ArmCommandMsg>(&name).unwrap();
+        let (mut rec, mut refused, mut ipc_errors) = (None, 0, 0);
+        let mut drain = |sub: &Sub<ArmCommandMsg>| {
+            drain_armed(
+                sub,
+                Some(7),
+                None,
+                0,
+                (&mut rec, &mut refused, &mut ipc_errors),
+            )
+        };
+        // Nothing sent: nothing applied.
+        assert!(drain(&sub).is_none());
+        armed
+            .publish(ArmCommandMsg::new(7, 1, ARM_MODE_VELOCITY, &[0.1]))
+            .unwrap();
+        armed
+            .publish(ArmCommandMsg::new(7, 2, ARM_MODE_VELOCITY, &[0.2]))
+            .unwrap();
+        // The unarmed controller writes last.
+        other
+            .publish(ArmCommandMsg::new(9, 1, ARM_MODE_VELOCITY, &[5.0]))
+            .unwrap();
+        let cmd = drain(&sub).unwrap();
+        assert_eq!((cmd.controller_id, cmd.sequence), (7, 2));
+        assert_eq!(cmd.values(), &[0.2]);
+        // Only the other controller's command alone: refused, none applied.
+        other
+            .publish(ArmCommandMsg::new(9, 2, ARM_MODE_VELOCITY, &[5.0]))
+            .unwrap();
+        assert!(drain(&sub).is_none());
+        assert_eq!((refused, ipc_errors), (2, 0));
     }
 }

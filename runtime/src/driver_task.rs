@@ -19,6 +19,8 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
+use crate::rt::{RtOutcome, fifo_for_this_thread};
+
 /// A job for a driver: runs on the driver's thread with its device.
 pub type Job<D, R> = Box<dyn FnOnce(&mut D) -> R + Send>;
 
@@ -79,14 +81,34 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
     ///
     /// # Errors
     /// The thread could not be started.
-    pub fn spawn(name: &str, mut device: D) -> std::io::Result<Self> {
+    pub fn spawn(name: &str, device: D) -> std::io::Result<Self> {
+        Self::spawn_with(name, device, None).map(|(task, _)| task)
+    }
+
+    /// As [`DriverTask::spawn`], the thread under `SCHED_FIFO` at `fifo`
+    /// when given (the daemon's `--rt-priority`: its device I/O is then not
+    /// starved by the machine's ordinary load); returns what the system
+    /// granted ([`RtOutcome::NotRequested`] without `fifo`).
+    ///
+    /// # Errors
+    /// The thread could not be started.
+    pub fn spawn_with(
+        name: &str,
+        mut device: D,
+        fifo: Option<u8>,
+    ) -> std::io::Result<(Self, RtOutcome)> {
         let (jobs, job_rx) = mpsc::channel::<Message<D, R>>();
         let (reply_tx, replies) = mpsc::channel();
+        let (granted_tx, granted) = mpsc::sync_channel(1);
         let panicked = Arc::new(Mutex::new(None));
         let slot = Arc::clone(&panicked);
         let thread = std::thread::Builder::new()
             .name(format!("driver:{name}"))
             .spawn(move || {
+                let outcome = fifo.map_or(RtOutcome::NotRequested, fifo_for_this_thread);
+                if granted_tx.send(outcome).is_err() {
+                    return;
+                }
                 while let Ok(Message::Job(seq, job)) = job_rx.recv() {
                     match catch_unwind(AssertUnwindSafe(|| job(&mut device))) {
                         Ok(r) => {
@@ -102,7 +124,12 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
                     }
                 }
             })?;
-        Ok(Self {
+        // The thread reports first thing; one that died before (it cannot)
+        // would leave the outcome unknown: refused, saying so.
+        let outcome = granted.recv().unwrap_or_else(|_| {
+            RtOutcome::Refused("the driver thread ended before it started".to_owned())
+        });
+        let task = Self {
             name: name.to_owned(),
             jobs,
             replies,
@@ -112,7 +139,8 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
             dead: None,
             panicked,
             thread: Some(thread),
-        })
+        };
+        Ok((task, outcome))
     }
 
     /// The device's name.
@@ -391,6 +419,28 @@ mod tests {
         assert!(t.wait_owed(soon()), "nothing owed");
         assert!(t.submit(9, |()| 3));
         assert_eq!(t.wait(soon()), Poll::Ready(3));
+    }
+
+    #[test]
+    fn a_driver_thread_reports_what_it_got_of_sched_fifo_and_runs_either_way() {
+        let (mut t, got) = DriverTask::<u32, u32>::spawn_with("dev", 7, None).unwrap();
+        assert_eq!(got, RtOutcome::NotRequested);
+        assert!(t.submit(1, |d| *d + 1));
+        assert_eq!(t.wait(soon()), Poll::Ready(8));
+        // An impossible priority: refused, saying why; the driver runs.
+        let (mut t, got) = DriverTask::<u32, u32>::spawn_with("dev", 7, Some(0)).unwrap();
+        let RtOutcome::Refused(why) = got else {
+            panic!("priority 0 granted: {got:?}")
+        };
+        assert!(why.contains("outside 1..=99"), "{why}");
+        assert!(t.submit(1, |d| *d * 2));
+        assert_eq!(t.wait(soon()), Poll::Ready(14));
+        // A possible one: granted or refused by the system's limits (this
+        // machine's privileges), the driver runs under whichever it got.
+        let (mut t, got) = DriverTask::<u32, u32>::spawn_with("dev", 7, Some(1)).unwrap();
+        assert_ne!(got, RtOutcome::NotRequested);
+        assert!(t.submit(1, |d| *d));
+        assert_eq!(t.wait(soon()), Poll::Ready(7));
     }
 
     #[test]

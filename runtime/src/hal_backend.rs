@@ -229,10 +229,13 @@ impl<T: ipc::Message> Newest<T> {
     /// # Errors
     /// As [`Newest::get`].
     pub fn get_ref(&mut self) -> Result<&T, IpcDeviceError> {
-        // One clock read per call: a message that arrived in this call is
-        // zero old (its arrival stamp is the staleness reference later).
+        // One clock read per call, before the receive: a message that
+        // arrived in this call is zero old, and its arrival stamp (the
+        // staleness reference later) is no later than its arrival; nothing
+        // is left to do once it is taken.
+        let now = Instant::now();
         if let Some(m) = self.sub.latest()? {
-            let (m, _) = self.last.insert((m, Instant::now()));
+            let (m, _) = self.last.insert((m, now));
             return Ok(m);
         }
         match &self.last {
@@ -240,7 +243,7 @@ impl<T: ipc::Message> Newest<T> {
                 service: self.sub.name().to_owned(),
             }),
             Some((m, at)) => {
-                let age = at.elapsed();
+                let age = now.saturating_duration_since(*at);
                 if age > self.stale_after {
                     Err(IpcDeviceError::Stale {
                         service: self.sub.name().to_owned(),
@@ -259,6 +262,7 @@ impl<T: ipc::Message> Newest<T> {
 ///
 /// # Errors
 /// [`IpcDeviceError::NotFinite`] naming `what`.
+#[inline]
 pub fn check_finite(what: &'static str, value: f64) -> Result<(), IpcDeviceError> {
     if value.is_finite() {
         Ok(())
@@ -271,6 +275,7 @@ pub fn check_finite(what: &'static str, value: f64) -> Result<(), IpcDeviceError
 ///
 /// # Errors
 /// [`IpcDeviceError::NotFinite`], [`IpcDeviceError::OutOfRange`].
+#[inline]
 pub fn check_range(
     what: &'static str,
     value: f64,

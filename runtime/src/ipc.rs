@@ -342,6 +342,7 @@ message!(
 impl ForceSampleMsg {
     /// A message for `sample`, published at `cycle`.
     #[must_use]
+    #[inline]
     pub fn new(cycle: u64, sample: &hotcell_hal::force::WrenchSample) -> Self {
         let (version, size) = header::<Self>();
         let v = sample.wrench.to_vector6();
@@ -539,6 +540,7 @@ impl JointStatesMsg {
     /// A message for `states` (the first [`MAX_JOINTS`]), published at
     /// `cycle`; the stamp is the first joint's.
     #[must_use]
+    #[inline]
     pub fn new(cycle: u64, states: &[JointState]) -> Self {
         let (version, size) = header::<Self>();
         let mut m = Self {
@@ -563,6 +565,7 @@ impl JointStatesMsg {
 
     /// The states back, into `out` (as many as both hold); returns how
     /// many were written.
+    #[inline]
     pub fn write_states(&self, out: &mut [JointState]) -> usize {
         let n = (self.count as usize).min(MAX_JOINTS).min(out.len());
         let stamp = Timestamp::from_nanos(self.stamp_ns);
@@ -669,6 +672,7 @@ message!(
 impl ArmCommandMsg {
     /// A command of `mode` for `values` (the first [`MAX_JOINTS`]).
     #[must_use]
+    #[inline]
     pub fn new(controller_id: u64, sequence: u64, mode: u32, values: &[f64]) -> Self {
         let (version, size) = header::<Self>();
         let mut v = [0.0; MAX_JOINTS];
@@ -687,6 +691,7 @@ impl ArmCommandMsg {
 
     /// The targets given.
     #[must_use]
+    #[inline]
     pub fn values(&self) -> &[f64] {
         &self.values[..(self.count as usize).min(MAX_JOINTS)]
     }

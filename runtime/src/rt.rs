@@ -82,6 +82,15 @@ pub fn apply(request: RtRequest) -> RtReport {
     RtReport { fifo, memory }
 }
 
+/// Puts the calling thread under `SCHED_FIFO` at `priority` (1–99), as
+/// far as the system permits (a driver thread of the daemon: its device
+/// I/O then preempts the machine's ordinary load, as the loop does).
+/// Never fails: a refusal is the outcome.
+#[must_use]
+pub fn fifo_for_this_thread(priority: u8) -> RtOutcome {
+    set_fifo(priority)
+}
+
 fn set_fifo(priority: u8) -> RtOutcome {
     if !(1..=99).contains(&priority) {
         return RtOutcome::Refused(format!("priority {priority} is outside 1..=99"));
