@@ -737,12 +737,23 @@ struct BusCycler {
 }
 
 impl BusCycler {
-    fn spawn(buses: Vec<BusSpec>, emergencies: mpsc::Sender<usize>) -> std::io::Result<Self> {
+    /// Starts the thread cycling `buses`, under `SCHED_FIFO` at `fifo`
+    /// when given (as the driver threads); returns what the system granted.
+    fn spawn(
+        buses: Vec<BusSpec>,
+        emergencies: mpsc::Sender<usize>,
+        fifo: Option<u8>,
+    ) -> std::io::Result<(Self, RtOutcome)> {
         let stop = Arc::new(AtomicBool::new(false));
         let halt = Arc::clone(&stop);
+        let (granted_tx, granted) = mpsc::sync_channel(1);
         let thread = std::thread::Builder::new()
             .name("can-buses".to_owned())
             .spawn(move || {
+                let outcome = fifo.map_or(RtOutcome::NotRequested, rt::fifo_for_this_thread);
+                if granted_tx.send(outcome).is_err() {
+                    return;
+                }
                 let mut due = vec![Instant::now(); buses.len()];
                 let mut seen = vec![0_usize; buses.len()];
                 let mut failing = vec![false; buses.len()];
@@ -794,10 +805,14 @@ impl BusCycler {
                     );
                 }
             })?;
-        Ok(Self {
+        let outcome = granted.recv().unwrap_or_else(|_| {
+            RtOutcome::Refused("the CAN bus thread ended before it started".to_owned())
+        });
+        let cycler = Self {
             stop,
             thread: Some(thread),
-        })
+        };
+        Ok((cycler, outcome))
     }
 }
 
@@ -879,21 +894,23 @@ fn rec<T: Message>(r: &mut Option<BackgroundRecorder>, topic: Option<Topic>, at:
 }
 
 /// Starts the daemon's driver tasks, each thread under `SCHED_FIFO` at
-/// `fifo` when given, and keeps what the system granted.
+/// `fifo` when given, and keeps what the system granted (to each, and to
+/// the CAN buses' thread).
 struct DriverSpawner {
     fifo: Option<u8>,
     outcomes: Vec<RtOutcome>,
 }
 
 impl DriverSpawner {
-    fn spawn<D: Send + 'static, R: Send + 'static>(
+    fn spawn<D: Send + 'static>(
         &mut self,
         name: &str,
         device: D,
-    ) -> std::io::Result<DriverTask<D, R>> {
+    ) -> std::io::Result<DriverTask<D, Outcome>> {
         let (task, outcome) = DriverTask::spawn_with(name, device, self.fifo)?;
         self.outcomes.push(outcome);
-        Ok(task)
+        // A device's late error is kept for the loop, never dropped.
+        Ok(task.keeping_late(Result::is_err))
     }
 
     /// One line: how many driver threads got `SCHED_FIFO`, and the first
@@ -1103,6 +1120,12 @@ impl Daemon {
                 names.len() - 1
             }
         };
+        // Driver threads (and the CAN buses' thread) under SCHED_FIFO at
+        // the loop's `--rt-priority`.
+        let mut drivers = DriverSpawner {
+            fifo: args.rt_priority,
+            outcomes: Vec::new(),
+        };
         // The CAN buses cycle from the start (the drives' heartbeats are
         // watched from their first one).
         let mut bus_specs = Vec::new();
@@ -1115,14 +1138,11 @@ impl Daemon {
             None
         } else {
             let (tx, rx) = mpsc::channel();
-            Some((BusCycler::spawn(bus_specs, tx)?, rx))
+            let (cycler, outcome) = BusCycler::spawn(bus_specs, tx, args.rt_priority)?;
+            drivers.outcomes.push(outcome);
+            Some((cycler, rx))
         };
         let svc = |device: &str, stream: &str| ipc::service_name(cell_name, device, stream);
-        // Driver threads under SCHED_FIFO at the loop's `--rt-priority`.
-        let mut drivers = DriverSpawner {
-            fifo: args.rt_priority,
-            outcomes: Vec::new(),
-        };
         let mut arms = Vec::new();
         for e in &inv.arms {
             let raw = cell.arm(&e.name)?;

@@ -57,6 +57,16 @@ pub struct DriverTask<D, R> {
     dead: Option<String>,
     panicked: Arc<Mutex<Option<String>>>,
     thread: Option<JoinHandle<()>>,
+    /// Which late replies [`DriverTask::check`] keeps for the next wait
+    /// rather than drops ([`DriverTask::keeping_late`]).
+    keep_late: fn(&R) -> bool,
+    /// A late reply kept: handed over by the next wait or take, first.
+    kept: Option<R>,
+}
+
+/// Keeps no late reply (the default).
+const fn keep_none<R>(_: &R) -> bool {
+    false
 }
 
 impl<D, R> core::fmt::Debug for DriverTask<D, R> {
@@ -139,8 +149,24 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
             dead: None,
             panicked,
             thread: Some(thread),
+            keep_late: keep_none,
+            kept: None,
         };
         Ok((task, outcome))
+    }
+
+    /// Keeps the late replies `keep` accepts (a device's error, typically)
+    /// instead of dropping them: a busy driver's reply that arrives after
+    /// the loop's wait and before its next submit is otherwise dropped by
+    /// that submit (the driver is free again, the device read afresh), and
+    /// a one-off error in it would never reach the loop. A kept reply is
+    /// what the next [`DriverTask::wait`] or [`DriverTask::try_take`]
+    /// returns, before the reply to the job submitted meanwhile (taken by
+    /// a later one).
+    #[must_use]
+    pub fn keeping_late(mut self, keep: fn(&R) -> bool) -> Self {
+        self.keep_late = keep;
+        self
     }
 
     /// The device's name.
@@ -178,6 +204,9 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
     /// being dropped, hiding the fault for a cycle.
     pub fn wait(&mut self, deadline: Instant) -> Poll<R> {
         let fresh = core::mem::take(&mut self.fresh);
+        if let Some(r) = self.kept.take() {
+            return Poll::Ready(r);
+        }
         if self.dead.is_some() {
             return Poll::Dead;
         }
@@ -211,6 +240,9 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
     /// there.
     pub fn try_take(&mut self) -> Poll<R> {
         self.fresh = false;
+        if let Some(r) = self.kept.take() {
+            return Poll::Ready(r);
+        }
         if self.dead.is_some() {
             return Poll::Dead;
         }
@@ -245,22 +277,31 @@ impl<D: Send + 'static, R: Send + 'static> DriverTask<D, R> {
     /// however old (the last chance before the caller reports it late);
     /// whether it answered (or owed nothing).
     pub fn wait_owed(&mut self, deadline: Instant) -> bool {
+        // A kept late reply is not this wait's to take: it stays for the
+        // next wait or take.
+        let kept = self.kept.take();
         self.fresh = self.owed.is_some();
-        !matches!(self.wait(deadline), Poll::Pending | Poll::Dead)
+        let answered = !matches!(self.wait(deadline), Poll::Pending | Poll::Dead);
+        self.kept = kept;
+        answered
     }
 
     /// Takes in a reply that arrived since (a busy driver answering
-    /// late: the reply is dropped, the driver is free again) and notices a
-    /// driver thread that ended. Never blocks.
+    /// late: the driver is free again, the reply dropped unless
+    /// [`DriverTask::keeping_late`] keeps it) and notices a driver thread
+    /// that ended. Never blocks.
     pub fn check(&mut self) {
         if self.dead.is_some() {
             return;
         }
         loop {
             match self.replies.try_recv() {
-                Ok((s, _)) => {
+                Ok((s, r)) => {
                     if self.owed.is_some_and(|(seq, _)| seq == s) {
                         self.owed = None;
+                        if (self.keep_late)(&r) && self.kept.is_none() {
+                            self.kept = Some(r);
+                        }
                     }
                 }
                 Err(TryRecvError::Empty) => break,
@@ -475,6 +516,80 @@ mod tests {
         assert_eq!(t.late_since(), None, "free again");
         assert!(t.submit(4, |()| Ok(4)));
         assert_eq!(t.wait(soon()), Poll::Ready(Ok(4)));
+    }
+
+    #[test]
+    fn a_late_error_that_arrives_before_the_next_submit_is_kept_for_its_wait() {
+        // A read that answers with the device's error after the loop's
+        // wait, and before its next submit: that submit frees the driver
+        // and reads afresh; the kept error is what the next wait returns,
+        // the fresh read the one after it. A late success is dropped.
+        for (late, kept) in [(Err("timed out".to_owned()), true), (Ok(1), false)] {
+            let release = Arc::new(AtomicBool::new(false));
+            let r = Arc::clone(&release);
+            let mut t = DriverTask::<(), Result<u8, String>>::spawn("ft", ())
+                .unwrap()
+                .keeping_late(Result::is_err);
+            let answer = late.clone();
+            assert!(t.submit(1, move |()| {
+                while !r.load(Ordering::SeqCst) {
+                    std::thread::park_timeout(Duration::from_millis(1));
+                }
+                answer
+            }));
+            assert_eq!(t.wait(Instant::now()), Poll::Pending, "cycle 1: late");
+            release.store(true, Ordering::SeqCst);
+            // The reply arrives before cycle 2's submit.
+            let start = Instant::now();
+            while t.late_since().is_some() {
+                assert!(start.elapsed() < Duration::from_secs(10), "never answered");
+                std::thread::sleep(Duration::from_millis(1));
+                t.check();
+            }
+            assert!(t.submit(2, |()| Ok(2)), "cycle 2: free again");
+            if kept {
+                assert_eq!(t.wait(soon()), Poll::Ready(late), "the late error first");
+                assert_eq!(t.late_since(), Some(2));
+                let start = Instant::now();
+                let got = loop {
+                    match t.try_take() {
+                        Poll::Pending => {
+                            assert!(start.elapsed() < Duration::from_secs(10));
+                            std::thread::yield_now();
+                        }
+                        other => break other,
+                    }
+                };
+                assert_eq!(got, Poll::Ready(Ok(2)), "then the fresh read");
+            } else {
+                assert_eq!(
+                    t.wait(soon()),
+                    Poll::Ready(Ok(2)),
+                    "the late success dropped"
+                );
+            }
+            assert!(t.submit(3, |()| Ok(3)));
+            assert_eq!(t.wait(soon()), Poll::Ready(Ok(3)));
+        }
+        // A kept error is not `wait_owed`'s to take: it waits for the job
+        // owed (answered), and the error stays for the next wait.
+        let mut t = DriverTask::<(), Result<u8, String>>::spawn("ft", ())
+            .unwrap()
+            .keeping_late(Result::is_err);
+        assert!(t.submit(1, |()| {
+            std::thread::sleep(Duration::from_millis(20));
+            Err("timed out".to_owned())
+        }));
+        assert_eq!(t.wait(Instant::now()), Poll::Pending);
+        while t.late_since().is_some() {
+            std::thread::sleep(Duration::from_millis(1));
+            t.check();
+        }
+        assert!(t.submit(2, |()| Ok(2)));
+        assert!(t.wait_owed(soon()), "the owed job answered");
+        assert_eq!(t.late_since(), None);
+        assert_eq!(t.wait(soon()), Poll::Ready(Err("timed out".to_owned())));
+        assert_eq!(t.wait(soon()), Poll::Idle);
     }
 
     #[test]

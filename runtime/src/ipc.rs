@@ -1739,6 +1739,23 @@ pub fn open_service<T: Message>(
         })
 }
 
+/// Why a publisher on `name` (a service of `flow`) was not created: on a
+/// [`Flow::State`] service, a publisher already there is another writer
+/// ([`IpcError::SecondWriter`]).
+fn publisher_error(name: &str, flow: Flow, source: PublisherCreateError) -> IpcError {
+    match source {
+        PublisherCreateError::ExceedsMaxSupportedPublishers if flow == Flow::State => {
+            IpcError::SecondWriter {
+                name: name.to_owned(),
+            }
+        }
+        source => IpcError::Publisher {
+            name: name.to_owned(),
+            source,
+        },
+    }
+}
+
 /// An opened service.
 #[derive(Debug)]
 pub struct Service<T: Message> {
@@ -1757,17 +1774,7 @@ impl<T: Message> Service<T> {
             .factory
             .publisher_builder()
             .create()
-            .map_err(|source| match source {
-                PublisherCreateError::ExceedsMaxSupportedPublishers if T::FLOW == Flow::State => {
-                    IpcError::SecondWriter {
-                        name: self.name.clone(),
-                    }
-                }
-                source => IpcError::Publisher {
-                    name: self.name.clone(),
-                    source,
-                },
-            })?;
+            .map_err(|source| publisher_error(&self.name, T::FLOW, source))?;
         Ok(Pub {
             port,
             name: self.name.clone(),
@@ -1957,15 +1964,7 @@ impl Ipc {
             .publisher_builder()
             .initial_max_slice_len(IMAGE_CAPACITY)
             .create()
-            .map_err(|source| match source {
-                PublisherCreateError::ExceedsMaxSupportedPublishers => IpcError::SecondWriter {
-                    name: name.to_owned(),
-                },
-                source => IpcError::Publisher {
-                    name: name.to_owned(),
-                    source,
-                },
-            })?;
+            .map_err(|source| publisher_error(name, Flow::State, source))?;
         Ok(ImagePub {
             port,
             name: name.to_owned(),
