@@ -13,6 +13,8 @@
 
 #![allow(clippy::unwrap_used, clippy::expect_used, missing_docs)]
 
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/output.rs"]
 mod output;
 #[allow(dead_code)]
@@ -23,6 +25,8 @@ use std::io::{BufReader, Read as _};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStdout, Command, Output, Stdio};
 use std::time::{Duration, Instant};
+
+use lines::read_line_containing;
 
 use hotcell_runtime::ipc::{
     self, CONTROL_OPERATOR_IDLE, CONTROL_OPERATOR_PUSH, Ipc, SAFETY_ARMED, SAFETY_SAFE,
@@ -64,18 +68,6 @@ fn out_dir() -> PathBuf {
     let d = root().join("target/hotcell-control-tests");
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
-    }
 }
 
 /// `hotcell run` on the sim cell as `cell` with `extra`; returns once it

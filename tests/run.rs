@@ -16,9 +16,12 @@ use hotcell_runtime::ipc::{
 use hotcell_runtime::ipc::{LOOP_LOCKSTEP, LoopStatsMsg};
 use hotcell_runtime::supervisor::SafeReason;
 
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/wait.rs"]
 mod wait;
-use wait::{PHASE, read_line_containing, wait_for};
+use lines::read_line_containing;
+use wait::{PHASE, wait_for};
 
 /// The environment variable that turns the ignored `controller_process`
 /// test into the controller child: the cell name to control.

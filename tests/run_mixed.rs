@@ -44,6 +44,8 @@ use hotcell_sim::emulate::cia401::{Cia401Emulator, Cia401EmulatorConfig};
 mod daemon;
 #[path = "support/emulator.rs"]
 mod emulator;
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/real_cell.rs"]
 mod real_cell;
 #[path = "support/wait.rs"]

@@ -27,6 +27,8 @@ use hotcell_runtime::supervisor::SafeReason;
 
 #[path = "support/daemon.rs"]
 mod daemon;
+#[path = "support/lines.rs"]
+mod lines;
 #[path = "support/real_cell.rs"]
 mod real_cell;
 #[path = "support/wait.rs"]

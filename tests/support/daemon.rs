@@ -7,7 +7,7 @@ use std::io::BufReader;
 use std::path::Path;
 use std::process::{Child, ChildStdout, Command, Stdio};
 
-use crate::wait::read_line_containing;
+use crate::lines::read_line_containing;
 
 /// A child process killed and reaped when dropped (a failing test leaves
 /// no daemon or emulator behind).

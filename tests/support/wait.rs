@@ -1,5 +1,6 @@
-//! Waiting in the root package's daemon suites: for a condition, for a
-//! line of a child's output (`#[path = "support/wait.rs"] mod wait;`).
+//! Waiting in the root package's daemon suites for a condition
+//! (`#[path = "support/wait.rs"] mod wait;`; a line of a child's output:
+//! `support/lines.rs`).
 
 use std::time::{Duration, Instant};
 
@@ -15,18 +16,5 @@ pub(crate) fn wait_for<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
         }
         assert!(start.elapsed() < PHASE, "gave up waiting for {what}");
         std::thread::sleep(Duration::from_millis(1));
-    }
-}
-
-/// The next line of `r` containing `needle`.
-pub(crate) fn read_line_containing(r: &mut impl std::io::BufRead, needle: &str) -> String {
-    let mut line = String::new();
-    loop {
-        line.clear();
-        let n = r.read_line(&mut line).unwrap();
-        assert!(n > 0, "stream ended before a line containing `{needle}`");
-        if line.contains(needle) {
-            return line;
-        }
     }
 }
